@@ -351,7 +351,11 @@ def model_vars_c(t: Table) -> str:
         lines.append(f'    {{"{v.name}", "{v.unit}", VT_{vt}, {ca[v.causality]}, '
                      f'VA_{v.variability.upper()}, offsetof(ModelData, {v.name}), '
                      f'{int(v.min is not None)}, {int(v.max is not None)}, {mn}, {mx}}},')
-    lines += ["};", f"const size_t model_n_vars = {len(t.variables)};", "",
+    lines += ["};", f"const size_t model_n_vars = {len(t.variables)};", ""]
+    # the Real outputs, which the glue checks for finite values after every step
+    outs = [i for i, v in enumerate(t.variables) if v.type == "Real" and v.causality == "output"]
+    lines += [f"const size_t model_real_outputs[] = {{{', '.join(map(str, outs)) or '0'}}};",
+              f"const size_t model_n_real_outputs = {len(outs)};", "",
               "void model_set_start_values(ModelData *v) {"]
     for v in t.variables:
         if v.start is None:

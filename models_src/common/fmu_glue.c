@@ -404,16 +404,14 @@ static fmi2Status compute_outputs(ModelInstance *m, const char *fn) {
     size_t i;
     m->snap.outputs_valid = 0;
     model_outputs(m);
-    for (i = 0; i < model_n_vars; ++i) {
-        const VarInfo *vi = &model_var_info[i];
-        if (vi->type == VT_REAL && vi->causality == CA_OUTPUT) {
-            const double x = *(const double *)value_address(m, vi);
-            if (!isfinite(x)) {
-                glue_log(m, fmi2Error, LOG_STATUS_ERROR,
-                         "%s: output %s = %g at t = %.9g s is not a finite number (state or inputs beyond what the "
-                         "model can represent)", fn, vi->name, x, m->snap.time);
-                return fmi2Error;
-            }
+    for (i = 0; i < model_n_real_outputs; ++i) {
+        const VarInfo *vi = &model_var_info[model_real_outputs[i]];
+        const double x = *(const double *)value_address(m, vi);
+        if (!isfinite(x)) {
+            glue_log(m, fmi2Error, LOG_STATUS_ERROR,
+                     "%s: output %s = %g at t = %.9g s is not a finite number (state or inputs beyond what the "
+                     "model can represent)", fn, vi->name, x, m->snap.time);
+            return fmi2Error;
         }
     }
     m->snap.outputs_valid = 1;
@@ -445,20 +443,22 @@ fmi2Status fmi2Reset(fmi2Component c) {
 
 /* ---------------- get / set ---------------- */
 
-static const VarInfo *lookup(ModelInstance *m, const char *fn, fmi2ValueReference vr, VarType type) {
-    const VarInfo *vi;
+/* The log line of a value reference that lookup refuses. */
+static const VarInfo *lookup_refused(ModelInstance *m, const char *fn, fmi2ValueReference vr) {
     static const char *const type_names[] = { "Real", "Integer", "Boolean", "String" };
-    if (vr >= model_n_vars) {
+    if (vr >= model_n_vars)
         glue_log(m, fmi2Error, LOG_STATUS_ERROR, "%s: unknown value reference %u", fn, vr);
-        return NULL;
-    }
-    vi = &model_var_info[vr];
-    if (vi->type != type) {
+    else
         glue_log(m, fmi2Error, LOG_STATUS_ERROR, "%s: variable %s (value reference %u) is of type %s",
-                 fn, vi->name, vr, type_names[vi->type]);
-        return NULL;
-    }
-    return vi;
+                 fn, model_var_info[vr].name, vr, type_names[model_var_info[vr].type]);
+    return NULL;
+}
+
+/* The descriptor of value reference vr if it is of the given type (inlined: it runs for every value
+ * of every get and set). */
+static inline const VarInfo *lookup(ModelInstance *m, const char *fn, fmi2ValueReference vr, VarType type) {
+    if (vr < model_n_vars && model_var_info[vr].type == type) return &model_var_info[vr];
+    return lookup_refused(m, fn, vr);
 }
 
 /* Outputs for the current inputs.  In initialization mode the state is first initialised from
@@ -897,8 +897,12 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     if (!time_ok(t_end)) FAIL("%s: a step to %g s goes beyond +-%g s", fn, t_end, GLUE_MAX_TIME);
     if (m->snap.stop_time_defined && t_end > m->snap.stop_time + time_tolerance(m->snap.stop_time))
         FAIL("%s: step to %.12g passes the stop time %.12g", fn, t_end, m->snap.stop_time);
-    CALL(ensure_outputs(m, fn));
-    if (H == 0.0) goto END;
+    /* the outputs before the step are not needed: the step starts from the state and the inputs set,
+     * and the outputs at t_end are computed below (a zero step computes them for the new inputs) */
+    if (H == 0.0) {
+        CALL(ensure_outputs(m, fn));
+        goto END;
+    }
     /* equal sub-steps no longer than the model's internal step, ending exactly at t_end;
      * the count is bounded while still a double, so no huge value is converted to long */
     hmax = model_max_step(m);

@@ -155,6 +155,8 @@ void glue_resolve_path(const ModelInstance *m, const char *name, char *out, size
 /* Generated in model_vars.c */
 extern const VarInfo model_var_info[];
 extern const size_t model_n_vars;
+extern const size_t model_real_outputs[];   /* indices into model_var_info of the Real outputs */
+extern const size_t model_n_real_outputs;
 void model_set_start_values(ModelData *v);
 
 #endif
