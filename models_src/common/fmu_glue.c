@@ -476,33 +476,35 @@ static fmi2Status ensure_outputs(ModelInstance *m, const char *fn) {
 
 /* May this variable be set now?  Inputs and parameters before/at init,
  * inputs and tunable parameters during stepping; never outputs or locals. */
-static int settable(ModelInstance *m, const char *fn, const VarInfo *vi) {
-    int ok;
-    if (vi->causality == CA_INPUT) ok = 1;
-    else if (vi->causality == CA_PARAMETER)
-        ok = (m->fmi_state & (ST_INSTANTIATED | ST_INIT_MODE)) || vi->variability == VA_TUNABLE;
-    else ok = 0;
-    if (!ok)
-        glue_log(m, fmi2Error, LOG_STATUS_ERROR, "%s: variable %s cannot be set in state '%s'", fn, vi->name,
-                 state_name(m->fmi_state));
-    return ok;
+static inline int settable(ModelInstance *m, const char *fn, const VarInfo *vi) {
+    if (vi->causality == CA_INPUT) return 1;
+    if (vi->causality == CA_PARAMETER &&
+        ((m->fmi_state & (ST_INSTANTIATED | ST_INIT_MODE)) || vi->variability == VA_TUNABLE))
+        return 1;
+    glue_log(m, fmi2Error, LOG_STATUS_ERROR, "%s: variable %s cannot be set in state '%s'", fn, vi->name,
+             state_name(m->fmi_state));
+    return 0;
 }
 
-/* A value set during stepping is checked at once; before that, at exit initialization. */
-static int set_value_ok(ModelInstance *m, const char *fn, const VarInfo *vi, double x) {
+/* The log line of a value that set_value_ok refuses; 0. */
+static int set_value_refused(ModelInstance *m, const char *fn, const VarInfo *vi, double x) {
     char r[96];
-    if (!(m->fmi_state & ST_STEP_DONE) && vi->causality == CA_PARAMETER) return 1;
     if (isnan(x) || isinf(x)) {
         glue_log(m, fmi2Error, LOG_STATUS_ERROR, "%s: %s = %g is not a finite number", fn, vi->name, x);
         return 0;
     }
-    if (!value_in_range(vi, x)) {
-        range_text(vi, r, sizeof r);
-        glue_log(m, fmi2Error, LOG_STATUS_ERROR, "%s: %s = %g %s is outside the valid range %s", fn, vi->name, x,
-                 vi->unit, r);
-        return 0;
-    }
-    return 1;
+    range_text(vi, r, sizeof r);
+    glue_log(m, fmi2Error, LOG_STATUS_ERROR, "%s: %s = %g %s is outside the valid range %s", fn, vi->name, x,
+             vi->unit, r);
+    return 0;
+}
+
+/* A value set during stepping is checked at once; before that, at exit initialization
+ * (inlined: it runs for every value set). */
+static inline int set_value_ok(ModelInstance *m, const char *fn, const VarInfo *vi, double x) {
+    if (!(m->fmi_state & ST_STEP_DONE) && vi->causality == CA_PARAMETER) return 1;
+    if (isfinite(x) && value_in_range(vi, x)) return 1;
+    return set_value_refused(m, fn, vi, x);
 }
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
