@@ -49,6 +49,8 @@ test: fmus
 	$(PY) -m pytest -q
 
 bench: fmus
+	@# the bytecode an installed package has (pip compiles it; this shell may not write it)
+	$(PY) -m compileall -q master
 	$(PY) -m master.tools.bench
 
 reports: fmus

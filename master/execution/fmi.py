@@ -8,6 +8,7 @@ which the compiled loop calls directly.
 from __future__ import annotations
 
 import ctypes
+import os
 import shutil
 import tempfile
 import zipfile
@@ -57,9 +58,12 @@ def check_archive(archive: Path, target: Path | None = None) -> list:
     if len(infos) > MAX_ARCHIVE_ENTRIES:
         raise ArchiveError(f"{archive}: {len(infos)} entries, more than the limit of {MAX_ARCHIVE_ENTRIES}")
     total = 0
+    # names are checked as text against the resolved target: extraction creates only plain folders and
+    # files (no links), so no entry's path can leave the target once ".." is folded (one resolve in all)
+    root = str(target)
     for info in infos:
-        dest = (target / info.filename).resolve()
-        if info.filename.startswith("/") or (dest != target and target not in dest.parents):
+        dest = os.path.normpath(os.path.join(root, info.filename))
+        if info.filename.startswith("/") or not (dest == root or dest.startswith(root.rstrip(os.sep) + os.sep)):
             raise ArchiveError(f"{archive}: entry {info.filename!r} would be written outside the target folder")
         if info.flag_bits & 0x1:
             raise ArchiveError(f"{archive}: entry {info.filename!r} is encrypted")

@@ -83,32 +83,36 @@ def file_descriptor_set(message: str, fields: list[tuple[str, str]]) -> bytes:
 
 
 class _Channel:
-    """One channel: its id, fields, and the numpy layout of a whole message record."""
+    """One channel: its id, fields, and the byte layout of a whole message record.
+
+    A record is a fixed header (opcode, length, channel, sequence, log and publish time) and then per
+    field its protobuf key and value.  ``template`` holds the constant bytes (opcode, length, channel,
+    keys); ``runs`` are the stretches of consecutive fields with the same key length and value type,
+    each written for a whole block in one numpy assignment."""
+
+    HEAD = np.dtype({"names": ["op", "len", "ch", "seq", "log", "pub"],
+                     "formats": ["u1", "<u8", "<u2", "<u4", "<u8", "<u8"],
+                     "offsets": [0, 1, 9, 11, 15, 23], "itemsize": 31})
 
     def __init__(self, cid: int, name: str, fields: list[tuple[str, str, str]]):
         self.id, self.name, self.fields = cid, name, fields   # (name, type, unit), time first
-        names, formats, offsets, consts = [], [], [], []
-        off = 0
-        for n, f in (("op", "u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"), ("log", "<u8"), ("pub", "<u8")):
-            names.append(n)
-            formats.append(f)
-            offsets.append(off)
-            off += np.dtype(f).itemsize
-        head = off
+        head = self.HEAD.itemsize
+        parts, self.runs = [], []   # runs: (offset of the first key, key length, value dtype, first field, count)
+        off = head
         for i, (_, typ, _) in enumerate(fields, start=1):
             key = _varint((i << 3) | WIRE[typ])
-            names.append(f"k{i}")
-            formats.append(f"V{len(key)}")
-            offsets.append(off)
-            consts.append((f"k{i}", key))
-            off += len(key)
-            names.append(f"v{i}")
-            formats.append(VALUE[typ])
-            offsets.append(off)
-            off += np.dtype(VALUE[typ]).itemsize
-        self.dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": off})
+            vt = np.dtype(VALUE[typ])
+            last = self.runs[-1] if self.runs else None
+            if last and last[1] == len(key) and last[2] == vt and last[3] + last[4] == i - 1:
+                self.runs[-1] = last[:4] + (last[4] + 1,)
+            else:
+                self.runs.append((off, len(key), vt, i - 1, 1))
+            parts.append(key + bytes(vt.itemsize))
+            off += len(key) + vt.itemsize
         self.size, self.payload = off, off - head
-        self.keys = consts
+        header = np.zeros(1, dtype=self.HEAD)
+        header["op"], header["len"], header["ch"] = OP_MESSAGE, self.size - 9, cid
+        self.template = np.frombuffer(header.tobytes() + b"".join(parts), dtype=np.uint8)
         self.seq = 0
 
 
@@ -152,35 +156,40 @@ class McapBlockWriter:
         n = len(t)
         if n == 0:
             return
-        stamps = np.rint(np.asarray(t) * 1e9).astype("<u8")
+        t = np.asarray(t, dtype=float)
+        stamps = np.rint(t * 1e9).astype("<u8")
         big = np.empty((n, self.row), dtype=np.uint8)
         offsets = {}
         off = 0
         for ch, cols in zip(self.channels, columns):
-            rec = np.zeros(n, dtype=ch.dtype)
-            rec["op"] = OP_MESSAGE
-            rec["len"] = ch.size - 9
-            rec["ch"] = ch.id
-            rec["seq"] = np.arange(ch.seq, ch.seq + n, dtype="<u4")
-            rec["log"] = stamps
-            rec["pub"] = stamps
-            for k, key in ch.keys:
-                rec[k] = key
-            rec["v1"] = t
-            for j, col in enumerate(cols, start=2):
-                rec[f"v{j}"] = col
-            big[:, off:off + ch.size] = rec.view(np.uint8).reshape(n, ch.size)
+            part = big[:, off:off + ch.size]
+            part[:] = ch.template
+            head = part[:, :ch.HEAD.itemsize].view(ch.HEAD)[:, 0]
+            head["seq"] = np.arange(ch.seq, ch.seq + n, dtype="<u4")
+            head["log"] = stamps
+            head["pub"] = stamps
+            values = [t] + list(cols)
+            for start, klen, vt, first, count in ch.runs:
+                w = klen + vt.itemsize
+                dst = part[:, start:start + w * count].reshape(n, count, w)[:, :, klen:]
+                src = np.empty((n, count), dtype=vt)
+                for j in range(count):
+                    src[:, j] = values[first + j]
+                dst[...] = src.view(np.uint8).reshape(n, count, vt.itemsize)
             offsets[ch.id] = off
             off += ch.size
             ch.seq += n
             self.per_channel[ch.id] += n
-        records = big.tobytes()
+        records = big.data  # the records, row by row: time order across the channels
         comp = self.zstd.compress(records)
         t0, t1 = int(stamps[0]), int(stamps[-1])
-        chunk = _record(OP_CHUNK, struct.pack("<QQQI", t0, t1, len(records), zlib.crc32(records)) + _str("zstd") +
-                        struct.pack("<Q", len(comp)) + comp)
+        # the chunk is written as its header and the compressed bytes, without joining them first
+        head = (struct.pack("<QQQI", t0, t1, big.nbytes, zlib.crc32(records)) + _str("zstd") +
+                struct.pack("<Q", len(comp)))
         chunk_start = self.pos
-        self._write(chunk)
+        self._write(struct.pack("<BQ", OP_CHUNK, len(head) + len(comp)) + head)
+        self._write(comp)
+        chunk_len = self.pos - chunk_start
         index_start = self.pos
         index_offsets = {}
         rows = np.arange(n, dtype="<u8") * np.uint64(self.row)
@@ -192,10 +201,10 @@ class McapBlockWriter:
             index_offsets[ch.id] = self.pos
             self._write(_record(OP_MESSAGE_INDEX, body))
         ioffs = b"".join(struct.pack("<HQ", c, o) for c, o in index_offsets.items())
-        self.chunk_indexes.append(_record(OP_CHUNK_INDEX, struct.pack("<QQQQ", t0, t1, chunk_start, len(chunk)) +
+        self.chunk_indexes.append(_record(OP_CHUNK_INDEX, struct.pack("<QQQQ", t0, t1, chunk_start, chunk_len) +
                                           struct.pack("<I", len(ioffs)) + ioffs +
                                           struct.pack("<Q", self.pos - index_start) + _str("zstd") +
-                                          struct.pack("<QQ", len(comp), len(records))))
+                                          struct.pack("<QQ", len(comp), big.nbytes)))
         self.count += n * len(self.channels)
         self.t_start = t0 if self.t_start is None else self.t_start
         self.t_end = t1

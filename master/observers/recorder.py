@@ -81,19 +81,22 @@ class Recorder:
         self.rows = 0
         self._proc = None
         self._writer = None
+        if not self.inline:
+            # started now, before the FMUs load: it imports pyarrow meanwhile, and waits for start()
+            ctx = multiprocessing.get_context("fork")
+            self._queue = ctx.Queue(maxsize=64)
+            self._proc = ctx.Process(target=self._writer_main, args=(os.getpid(),), name="abscosim-recorder",
+                                     daemon=False)
+            self._proc.start()
 
     # -- observer interface --
     def start(self, info: RunInfo) -> None:
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        self._info = info
         if self.inline:
             self._writer = _Writer(info, self.mcap_path, self.parquet_path, self.journal_path)
             return
-        ctx = multiprocessing.get_context("fork")
-        self._queue = ctx.Queue(maxsize=64)
-        self._proc = ctx.Process(target=self._writer_main, args=(os.getpid(),), name="abscosim-recorder",
-                                 daemon=False)
-        self._proc.start()
+        self._queue.put(("start", info.to_json()))
+        self._check_alive()
 
     def block(self, t: np.ndarray, reals: np.ndarray, ints: np.ndarray) -> None:
         if self._writer is not None:
@@ -125,7 +128,7 @@ class Recorder:
         if self._proc is None:
             return
         proc, self._proc = self._proc, None
-        try:
+        try:  # a writer never started closes nothing and writes no files
             self._queue.put(("finish", status, message), timeout=5.0)
         except queue.Full:
             proc.terminate()
@@ -139,7 +142,9 @@ class Recorder:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # the master decides when to stop
         signal.signal(signal.SIGTERM, _parent_gone)
         _die_with_parent()
-        w = _Writer(self._info, self.mcap_path, self.parquet_path, self.journal_path)
+        import pyarrow.parquet  # noqa: F401  (imported while the master loads the FMUs)
+        import zstandard  # noqa: F401
+        w = None
         status, message = "failed", "the master process ended without closing the recording"
         try:
             while os.getppid() == parent and not _WRITER["stop"]:
@@ -150,7 +155,9 @@ class Recorder:
                     continue
                 finally:
                     _WRITER["waiting"] = False
-                if msg[0] == "block":
+                if msg[0] == "start":
+                    w = _Writer(RunInfo.from_json(msg[1]), self.mcap_path, self.parquet_path, self.journal_path)
+                elif msg[0] == "block":
                     w.write(*msg[1:])  # both files get the whole block
                 else:
                     status, message = msg[1], msg[2]
@@ -158,7 +165,8 @@ class Recorder:
         except _ParentGone:
             pass  # killed master: keep what arrived (a half-sent block is lost)
         finally:
-            w.close(status, message)
+            if w is not None:
+                w.close(status, message)
 
 
 class _Writer:

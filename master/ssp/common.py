@@ -10,6 +10,7 @@ from lxml import etree
 
 from ..errors import ScenarioError
 from ..system import units
+from ..system.model import model_info
 from ..system.signals import Signal
 
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
@@ -74,16 +75,11 @@ def schema_errors(schema: etree.XMLSchema, doc) -> list[str]:
 
 def unit_definitions(fmu_paths) -> dict[str, tuple[tuple[int, ...], float, float]]:
     """Unit name -> (base exponents kg..rad, factor, offset) from the FMUs' UnitDefinitions."""
-    from fmpy import read_model_description
-    units = {}
+    out = {}
     for p in fmu_paths:
-        for u in read_model_description(str(p)).unitDefinitions:
-            b = u.baseUnit
-            if b is None:
-                continue
-            units.setdefault(u.name, (tuple(int(getattr(b, k)) for k in BASE_UNITS), float(b.factor),
-                                      float(b.offset)))
-    return units
+        for name, d in model_info(p).unit_definitions.items():
+            out.setdefault(name, d)
+    return out
 
 
 def _define_unit(name: str, known: dict) -> tuple[tuple[int, ...], float, float] | None:

@@ -13,6 +13,8 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Mapping
 
+from . import units
+
 #: FMI 2 status codes by value
 STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
@@ -55,6 +57,8 @@ class ModelInfo:
     feedthrough: Mapping[str, tuple[str, ...]]  # output -> the inputs it depends on directly
     default_step: float | None
     constants: Mapping[str, float]              # the limits its C code was compiled with (our FMUs)
+    # unit name -> (base exponents kg..rad as in the XML, factor, offset) of its UnitDefinitions
+    unit_definitions: Mapping[str, tuple[tuple[int, ...], float, float]]
 
     def constant(self, name: str):
         try:
@@ -121,7 +125,18 @@ def _read(path: Path, mtime_ns: int, size: int) -> ModelInfo:
                      fmi_version=md.fmiVersion, co_simulation=cs is not None, description=md.description or "",
                      variables=MappingProxyType(variables),
                      feedthrough=MappingProxyType(read_feedthrough(md, variables)), default_step=step,
-                     constants=MappingProxyType(_constants(path)))
+                     constants=MappingProxyType(_constants(path)),
+                     unit_definitions=MappingProxyType(_unit_definitions(md)))
+
+
+def _unit_definitions(md) -> dict[str, tuple[tuple[int, ...], float, float]]:
+    out = {}
+    for u in md.unitDefinitions:
+        b = u.baseUnit
+        if b is not None:
+            out.setdefault(u.name, (tuple(int(getattr(b, k)) for k in units.BASE), float(b.factor),
+                                    float(b.offset)))
+    return out
 
 
 def _constants(path: Path) -> dict[str, float]:
