@@ -91,8 +91,9 @@ def cmd_run(a) -> int:
             print(f"no results recorded (the run stopped before its first step); summary: "
                   f"{Path(s['out_dir']) / 'summary.json'}", file=sys.stderr)
         return 1
-    _say(f"done: {s['simulated_time']:.6g} s simulated in {s['wall_time']:.2f} s "
-         f"(real-time factor {s['real_time_factor']:.2f}), {s['rows']} samples")
+    _say(f"done: {s['simulated_time']:.6g} s simulated in {s['run_time']:.2f} s "
+         f"(real-time factor {s['real_time_factor']:.2f}; loading the FMUs took {s['load_time']:.2f} s before), "
+         f"{s['rows']} samples")
     _say(f"results: {s['out_dir']}\n  {s['mcap']}\n  {s['parquet']}")
     if a.csv:
         from .results import write_csv

@@ -184,11 +184,13 @@ def _run_locked(cfg, out_dir, progress, command, fmi_logging, echo_log, record, 
     main = threading.current_thread() is threading.main_thread()  # signals only reach the main thread
     old = {s: signal.signal(s, _raise_interrupt) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
     wall0 = _time.perf_counter()
+    loaded = None
     status, message, err = "completed", "", None
     started = False
     try:
         try:
             ex.load()
+            loaded = _time.perf_counter()
             started = True
             ex.run()
         except FMUError as e:  # during loading and initialization
@@ -206,17 +208,21 @@ def _run_locked(cfg, out_dir, progress, command, fmi_logging, echo_log, record, 
         for s in old:
             signal.signal(s, signal.SIG_IGN)
         try:
-            wall = _time.perf_counter() - wall0
             for o in observers:
                 try:
                     o.finish(status, message)
                 except RecorderError as e:
                     status, message = "failed", f"{message}\n{e}".strip()
                     err = err or SimulationError(str(e))
+            # the run: stepping and recording (its files closed); loading the FMUs is counted apart
+            done = _time.perf_counter()
+            wall = done - wall0
+            load_time = (loaded if loaded is not None else done) - wall0
+            run_time = done - loaded if loaded is not None else 0.0
             ex.close()
             sim = max(0.0, ex.time)
-            summary.update(status=status, message=message, simulated_time=sim, wall_time=wall,
-                           real_time_factor=(sim / wall if wall > 0 else 0.0), rows=ex.rows,
+            summary.update(status=status, message=message, simulated_time=sim, wall_time=wall, load_time=load_time,
+                           run_time=run_time, real_time_factor=(sim / run_time if run_time > 0 else 0.0), rows=ex.rows,
                            base_steps=ex.steps_done, fmu_seconds=ex.fmu_seconds, results_kept=bool(rec) and started)
             coupling = ex.coupling.summary() if started else {}
             if coupling:  # extrapolation, error estimates and port energies (master/execution/coupling.py)

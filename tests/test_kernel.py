@@ -210,6 +210,28 @@ def test_failures_stop_at_the_same_step_with_the_same_message(tmp_path, oscillat
     assert_identical(ends["python"], ends["compiled"])  # every sample up to the failure is kept
 
 
+def test_a_non_finite_exchanged_value_stops_both_loops_at_the_same_step(tmp_path, oscillator_fmu):
+    """Every value an FMU sees or gives stays finite, but the rate of the sine signal that drives a.force
+    (amplitude * 2 pi f, with f = 1e305 Hz) is 6e309 = inf: the loops' own check of every exchanged
+    value (not the glue's) must stop both at the first step, with the same message and samples."""
+    p = write(tmp_path, f"""
+        stop_time = 0.05
+        connections = ["drive -> a.force"]
+        [rate_groups]
+        fast = 0.001
+        [instances.a]
+        fmu = "{oscillator_fmu}"
+        group = "fast"
+        [signals.drive]
+        kind = "sine"
+        amplitude = 1e4
+        frequency = 1e305
+        """)
+    for kernel in ("python", "compiled"):
+        with pytest.raises(SimulationError, match=r"non-finite value \(drive\.rate\) after the step to t = 0\.001 s"):
+            run_scenario(load(p, [f'kernel="{kernel}"']), tmp_path / kernel, progress=False)
+
+
 def test_signal_eval_many_equals_eval():
     from master.system.signals import Signal
     t = np.concatenate([np.linspace(-0.1, 2.0, 3001), [0.05, 0.1, 0.1001, 0.4, 1.0, 1.0000000001]])

@@ -17,6 +17,8 @@
  * Only kernel_run is exported; everything else is static. */
 #include <math.h>
 #include <stddef.h>
+#include <stdint.h>
+#include <string.h>
 #include <time.h>
 
 typedef int (*SetRealF)(void *, const unsigned *, size_t, const double *);
@@ -129,6 +131,24 @@ static double now_s(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* Whether all n values are finite, from their exponent bits: adding one unit of the exponent to them
+ * carries into the sign bit only when they are all ones (an infinity or a NaN).  Integer operations
+ * without a branch per value. */
+#if defined(__GNUC__) && !defined(__clang__)
+__attribute__((optimize("tree-vectorize")))  /* GCC's -O2 leaves this loop scalar */
+#endif
+static int all_finite(const double *x, long n) {
+    const uint64_t exp_mask = 0x7ff0000000000000ULL, exp_unit = 0x0010000000000000ULL;
+    uint64_t bad = 0;
+    long j;
+    for (j = 0; j < n; ++j) {
+        uint64_t bits;
+        memcpy(&bits, &x[j], sizeof bits);
+        bad |= (bits & exp_mask) + exp_unit;
+    }
+    return (bad >> 63) == 0;
 }
 
 static void gather(const KPlan *p, KTask *t) {
@@ -348,11 +368,10 @@ int kernel_run(KPlan *p, long n_begin, long n_end, double *rec_t, double *rec_r,
                 if ((s = step_task(p, tk, p->due_index[d], n, t, c0, r))) return s;
             }
         }
-        for (j = 0; j < p->nr; ++j) {   /* every exchanged value finite */
-            if (!isfinite(p->yr[j])) {
-                r->n = n + 1; r->slot = j;
-                return K_NONFINITE;
-            }
+        if (!all_finite(p->yr, p->nr)) {   /* every exchanged value finite */
+            for (j = 0; j < p->nr && isfinite(p->yr[j]); ++j) {}
+            r->n = n + 1; r->slot = j;
+            return K_NONFINITE;
         }
         if (n + 1 >= 0 && (n + 1) % p->rec_k == 0) {
             const long row = r->rows, sample = (n + 1) / p->rec_k - p->rec_first;

@@ -125,7 +125,7 @@ def metrics(run: Run) -> list[Metric]:
     if run.body and v is not None and run.param(run.body, "hitch_mode") == 1 and brakes:
         out += stopping_metrics(run, v, brakes)
     s = run.summary
-    out += [Metric("run time", s.get("wall_time", 0.0), "s", 2),
+    out += [Metric("run time", s.get("run_time", s.get("wall_time", 0.0)), "s", 2),
             Metric("real-time factor", s.get("real_time_factor", 0.0), "", 2)]
     return out
 

@@ -95,7 +95,7 @@ def make_report(run_dir: str | Path, compare=(), measured: tuple[Path, Path] | N
     sections.append(table)
     s = run.summary
     head = [Metric("status", s.get("status", "?")), Metric("simulated time", s.get("simulated_time", 0.0), "s"),
-            Metric("run time", s.get("wall_time", 0.0), "s", 2),
+            Metric("run time", s.get("run_time", s.get("wall_time", 0.0)), "s", 2),
             Metric("real-time factor", s.get("real_time_factor", 0.0), "", 2)]
     parts = [f"<h1>{html.escape(run.label)}</h1>", f"<p>{html.escape(s.get('description', ''))}</p>",
              f"<p>{html.escape(s.get('file', ''))}</p>", _table(head)]
