@@ -35,7 +35,7 @@ class ForceLawParams(ctypes.Structure):
 
 
 class ForceLawOutput(ctypes.Structure):
-    _fields_ = [(f, ctypes.c_double) for f in ("fx", "fy", "mz", "slip_slope")]
+    _fields_ = [(f, ctypes.c_double) for f in ("fx", "fy", "mz", "slip_slope", "slip_stiffness")]
 
 
 # models_src/SOURCES.md "Tyre" table (Kiencke & Nielsen), typed in here independently of the C source
@@ -211,6 +211,11 @@ def test_slip_stiffness_is_the_slope_at_zero_slip(lib, p, law, surface):
         h = 1e-7
         slope = -(call(lib, prm, fz, h)[0] - call(lib, prm, fz, -h)[0]) / (2 * h)
         assert lib.force_law_slip_stiffness(ctypes.byref(prm), fz, 1.0) == pytest.approx(slope, rel=1e-5)
+        # force_law reports the same number for its load and friction, at any slip (the FMU takes it from there)
+        for slip, tan_a, mu in ((0.0, 0.0, 1.0), (0.12, 0.03, 0.7), (-0.4, -0.1, 1.2)):
+            out = ForceLawOutput()
+            lib.force_law(ctypes.byref(prm), fz, slip, tan_a, 10.0, mu, ctypes.byref(out))
+            assert out.slip_stiffness == lib.force_law_slip_stiffness(ctypes.byref(prm), fz, mu)
 
 
 @pytest.mark.parametrize("law,surface", [(0, None), (1, 1), (1, 4)])

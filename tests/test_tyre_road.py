@@ -36,6 +36,8 @@ def lib(tmp_path_factory):
     lib.road_point.argtypes = [ctypes.c_void_p, D, PD, PD, PD]
     lib.road_set_cam.argtypes = [ctypes.c_void_p, D, D, D]
     lib.road_cam_height.argtypes = [ctypes.c_void_p, D, PD, PD]
+    lib.road_cam_height_grid.argtypes = [ctypes.c_void_p, D, PD, PD]
+    lib.road_point_near.argtypes = [ctypes.c_void_p, D, PD, PD, PD]
     return lib
 
 
@@ -55,6 +57,16 @@ class Road:
         h, dh = D(), D()
         self.lib.road_cam_height(self.ptr, xc, ctypes.byref(h), ctypes.byref(dh))
         return h.value, dh.value
+
+    def cam_grid(self, xc):
+        h, dh = D(), D()
+        self.lib.road_cam_height_grid(self.ptr, xc, ctypes.byref(h), ctypes.byref(dh))
+        return h.value, dh.value
+
+    def point_near(self, x):
+        z, s, mu = D(), D(), D()
+        self.lib.road_point_near(self.ptr, x, ctypes.byref(z), ctypes.byref(s), ctypes.byref(mu))
+        return z.value, s.value, mu.value
 
     def free(self):
         self.lib.road_free(self.ptr)
@@ -150,6 +162,49 @@ def test_cam_follows_a_constant_slope_exactly(lib, tmp_path):
         h, dh = road.cam(xc)
         assert h == pytest.approx(0.2 * xc + r0 * (1 / np.cos(beta) - 1), abs=1e-12)
         assert dh == pytest.approx(0.2, abs=1e-12)
+    road.free()
+
+
+@pytest.mark.parametrize("spec", [
+    {"kind": "iso8608", "class": "B", "length": 60.0, "seed": 1},
+    {"kind": "belgian", "length": 40.0, "seed": 2},
+    {"kind": "belgian", "model": "setts", "length": 40.0, "seed": 3},
+    {"kind": "ramps", "count": 2, "length": 30.0},
+], ids=["class_B", "belgian_iso", "belgian_setts", "ramps"])
+def test_cam_grid_equals_the_full_search(lib, tmp_path, spec):
+    """The FMU's cam query (road_cam_height_grid: the full search only at grid points, between them
+    the candidates between the two resting points found there) against the full search
+    (road_cam_height, itself checked against brute force above): bit-identical h and dh, since it
+    takes the maximum of the same candidates computed alike; on the terrains the scenarios drive
+    (master.system.terrain) and three cam shapes, at random points (including windows past the
+    ends) and along a rolling sweep of 0.7 mm steps forward and back (the grid filled as a wheel
+    fills it).  Either exact slope is right only at an exact tie of two resting points, which
+    these roads do not have: any difference fails."""
+    from master.system.terrain import write_track
+    path = write_track(spec, tmp_path / "road.csv")
+    length = spec["length"]
+    rng = np.random.default_rng(11)
+    sweep = np.arange(0.0, 6.0, 0.0007) + length / 3
+    for ce, ae in ((2.0, 0.403), (3.0, 0.3), (1.5, 0.5)):
+        road = Road(lib, path)
+        assert road.status == 0, road.msg
+        lib.road_set_cam(road.ptr, ae, 0.403, ce)
+        try:
+            for xc in np.concatenate([sweep, sweep[::-1], rng.uniform(-1.0, length + 1.0, 3000)]):
+                assert road.cam_grid(xc) == road.cam(xc), (ce, ae, xc)
+        finally:
+            road.free()
+
+
+def test_point_near_equals_point(lib, tmp_path):
+    """road_point_near (the FMU's lookup, starting at the segment of its last call) returns exactly
+    what road_point returns, rolling forward, backward, and jumping."""
+    rng = np.random.default_rng(5)
+    x = np.sort(rng.uniform(0, 10, 300))
+    road = Road(lib, write(tmp_path / "near.csv", x, rng.normal(0, 0.02, 300), rng.uniform(0.3, 1.2, 300)))
+    for xq in np.concatenate([np.arange(-0.5, 10.5, 0.003), np.arange(10.5, -0.5, -0.007), rng.uniform(-1, 11, 500),
+                              x[::7]]):
+        assert road.point_near(xq) == road.point(xq), xq
     road.free()
 
 

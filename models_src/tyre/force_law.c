@@ -41,15 +41,16 @@ void force_law(const ForceLawParams *p, double fz, double slip, double tan_alpha
                ForceLawOutput *out) {
     const double fz0 = p->fz_nominal;
     const double dfz = (fz - fz0) / fz0;
-    out->fx = 0.0; out->fy = 0.0; out->mz = 0.0; out->slip_slope = 0.0;
+    out->fx = 0.0; out->fy = 0.0; out->mz = 0.0; out->slip_slope = 0.0; out->slip_stiffness = 0.0;
     if (fz <= 0.0) return;
     if (p->law == 1) {
         /* Burckhardt (eq. 3) on the resultant slip, force along the sliding direction */
         const double sr = sqrt(slip * slip + tan_alpha * tan_alpha);
         const double scale = mu_scale * burckhardt_load_factor(p, dfz);
         double se, e2, e4, base, mu, dmu;
+        out->slip_stiffness = force_law_slip_stiffness(p, fz, mu_scale);
         if (sr < 1e-12) {
-            out->slip_slope = force_law_slip_stiffness(p, fz, mu_scale);
+            out->slip_slope = out->slip_stiffness;
             return;
         }
         se = sr < 1.0 ? sr : 1.0; /* the law is defined for slip 0..1; a locked wheel slides at 1 */
@@ -74,7 +75,8 @@ void force_law(const ForceLawParams *p, double fz, double slip, double tan_alpha
         dx = mux * fz;
         ex = p->pex1 + p->pex2 * dfz + p->pex3 * dfz * dfz;
         if (ex > 1.0) ex = 1.0;
-        kx = fz * (p->pkx1 + p->pkx2 * dfz) * exp(p->pkx3 * dfz);
+        kx = fz * (p->pkx1 + p->pkx2 * dfz) * exp(p->pkx3 * dfz); /* as force_law_slip_stiffness */
+        out->slip_stiffness = kx;
         bx = (dx > 0.0) ? kx / (cx * dx) : 0.0;
         bk = bx * kappa;
         phi = bk - ex * (bk - atan(bk));
@@ -84,7 +86,10 @@ void force_law(const ForceLawParams *p, double fz, double slip, double tan_alpha
         dy = muy * fz;
         ey = p->pey1 + p->pey2 * dfz;
         if (ey > 1.0) ey = 1.0;
-        ky = p->pky1 * fz0 * sin(2.0 * atan(fz / (p->pky2 * fz0)));
+        {   /* Ky = PKY1 Fz0 sin(2 atan(Fz / (PKY2 Fz0))), written with sin(2 atan r) = 2r / (1 + r^2) */
+            const double rk = fz / (p->pky2 * fz0);
+            ky = p->pky1 * fz0 * 2.0 * rk / (1.0 + rk * rk);
+        }
         by = (dy > 0.0) ? ky / (cy * dy) : 0.0;
         ba = by * alpha;
         fy0 = -dy * sin(cy * atan(ba - ey * (ba - atan(ba))));

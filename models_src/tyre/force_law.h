@@ -43,6 +43,7 @@ typedef struct {
     double mz;          /* N m, aligning moment about the road normal (pneumatic trail times fy) */
     double slip_slope;  /* N, -dfx/dslip at this point (the local longitudinal slip stiffness;
                            Kx at zero slip, 0 at the peak, < 0 beyond it) */
+    double slip_stiffness; /* N, Kx at zero slip for this load and friction (force_law_slip_stiffness) */
 } ForceLawOutput;
 
 /* Contact forces from the normal load fz [N], longitudinal slip (eq. 1, + braking),

@@ -33,7 +33,6 @@
 #define SIGMA_FLOOR 0.05        /* smallest relaxation length / relaxation_length, reached just below the force
                                    peak: keeps the relaxed slip a fast lag (< 1 ms at the trailer's speeds) */
 #define TREAD_TAN_MAX 5.0       /* |tan(slip angle)| bound */
-#define CAM_REUSE 1.0e-6        /* m: a cam height found this close is reused to first order (error < 1e-12 m) */
 
 /* ------------------------------------------------------------------ small vector helpers */
 
@@ -62,8 +61,8 @@ static void ext_free(TyreExt *x) {
     free(x);
 }
 
-static const Road *ext_road(const ModelInstance *m) {
-    const TyreExt *x = (const TyreExt *)m->ext;
+static Road *ext_road(const ModelInstance *m) {
+    TyreExt *x = (TyreExt *)m->ext;
     return x ? x->road : NULL;
 }
 
@@ -127,6 +126,13 @@ static double residual_stiffness(const ModelData *v) {
     return 1.0 / (1.0 / v->vertical_stiffness - 1.0 / v->belt_vert_stiffness);
 }
 
+/* Zeroed first, so that two results compare equal byte for byte (padding included). */
+static void derive_params(const ModelData *v, DerivedParams *d) {
+    memset(d, 0, sizeof *d);
+    force_params(v, &d->force_law);
+    d->residual_stiffness = residual_stiffness(v);
+}
+
 /* Effective rolling radius from the elastic normal load (MF-Tyre 5.2 form with BREFF, DREFF, FREFF). */
 static double rolling_radius(const ModelData *v, double fn_elastic) {
     const double rho_d = fn_elastic / v->fz_nominal; /* deflection relative to the nominal deflection */
@@ -174,25 +180,14 @@ static void hub_input_at(const ModelState *s, double t, HubInput *in) {
     }
 }
 
-/* Height and slope of cam k (0 front, 1 rear) resting on the road with its centre at xc. */
-static void cam_at(ModelState *s, const Road *road, int k, double xc, double *h, double *dh) {
-    if (s->cam_valid[k] && fabs(xc - s->cam_xc[k]) <= CAM_REUSE) {
-        *h = s->cam_h[k] + s->cam_dh[k] * (xc - s->cam_xc[k]);
-        *dh = s->cam_dh[k];
-        return;
-    }
-    road_cam_height(road, xc, h, dh);
-    s->cam_xc[k] = xc; s->cam_h[k] = *h; s->cam_dh[k] = *dh; s->cam_valid[k] = 1;
-}
-
 /* Everything the dynamics need at one instant, from the state and the held inputs. */
 static fmi2Status evaluate(ModelInstance *m, const HubInput *in, Eval *e) {
     const ModelData *v = &m->snap.v;
     const ModelState *s = &m->snap.s;
-    const Road *road = ext_road(m);
-    ForceLawParams fp;
+    Road *road = ext_road(m);
+    const ForceLawParams *fp = &s->derived.force_law;
     const double r0 = v->unloaded_radius, ez[3] = { 0.0, 0.0, 1.0 };
-    const double c_res = residual_stiffness(v);
+    const double c_res = s->derived.residual_stiffness;
     double an, ln, cb, hgt, vha, fe;
     int k;
     memset(e, 0, sizeof *e);
@@ -225,12 +220,12 @@ static fmi2Status evaluate(ModelInstance *m, const HubInput *in, Eval *e) {
         e->w = 0.0; e->slope = 0.0; e->dwdx = 0.0; e->mu_road = 1.0;
     } else {
         double zp, sp;
-        road_point(road, e->ph[0], &zp, &sp, &e->mu_road);
+        road_point_near(road, e->ph[0], &zp, &sp, &e->mu_road);
         if (v->contact_model == 1) {
             double ls = v->ellips_shift * 2.0 * e->half_length, hf, hr, dhf, dhr;
             if (ls < 1e-3) ls = 1e-3;
-            cam_at(&m->snap.s, road, 0, e->ph[0] + 0.5 * ls, &hf, &dhf);
-            cam_at(&m->snap.s, road, 1, e->ph[0] - 0.5 * ls, &hr, &dhr);
+            road_cam_height_grid(road, e->ph[0] + 0.5 * ls, &hf, &dhf);
+            road_cam_height_grid(road, e->ph[0] - 0.5 * ls, &hr, &dhr);
             e->w = 0.5 * (hf + hr);
             e->slope = (hf - hr) / ls;
             e->dwdx = 0.5 * (dhf + dhr);
@@ -272,17 +267,19 @@ static fmi2Status evaluate(ModelInstance *m, const HubInput *in, Eval *e) {
     e->tan_alpha = s->tread_y / v->lateral_relaxation_length;
     e->vsx = e->vx - s->omega_belt * e->re;
     e->sigma_x = v->relaxation_length;
-    force_params(v, &fp);
     {
         const double mu = v->friction_scale * e->mu_road;
-        const double k0 = force_law_slip_stiffness(&fp, e->fn, mu);
-        double slip_force = e->slip;
+        double slip_force = e->slip, k0;
         ForceLawOutput out;
         /* low-speed damping of the transient slip (Pacejka): a damper k_vlow on the slip velocity, faded out
          * with a cosine up to low_speed_threshold */
-        if (k0 > 0.0 && fabs(e->vx) < v->low_speed_threshold)
-            slip_force += 0.5 * v->low_speed_damping * (1.0 + cos(PI * fabs(e->vx) / v->low_speed_threshold)) * e->vsx / k0;
-        force_law(&fp, e->fn, slip_force, e->tan_alpha, fabs(e->vx), mu, &out);
+        if (fabs(e->vx) < v->low_speed_threshold) {
+            k0 = force_law_slip_stiffness(fp, e->fn, mu);
+            if (k0 > 0.0)
+                slip_force += 0.5 * v->low_speed_damping * (1.0 + cos(PI * fabs(e->vx) / v->low_speed_threshold)) * e->vsx / k0;
+        }
+        force_law(fp, e->fn, slip_force, e->tan_alpha, fabs(e->vx), mu, &out);
+        k0 = out.slip_stiffness;
         e->fx = out.fx; e->fy = out.fy; e->mz = out.mz;
         /* nonlinear relaxation length (Pacejka): the tread's deflection is its force over the tread stiffness
          * Kx/sigma0, so sigma = sigma0 (dFx/dslip)/Kx shrinks towards the force peak.  Past the peak it stays
@@ -337,7 +334,7 @@ static void hub_loads(const Eval *e, double brake_torque, double f[3], double mo
 static fmi2Status set_initial_state(ModelInstance *m) {
     const ModelData *v = &m->snap.v;
     ModelState *s = &m->snap.s;
-    const double c_res = residual_stiffness(v), r0 = v->unloaded_radius;
+    const double c_res = s->derived.residual_stiffness, r0 = v->unloaded_radius;
     HubInput in;
     Eval e;
     double omega;
@@ -374,18 +371,17 @@ static fmi2Status set_initial_state(ModelInstance *m) {
         const double fx0 = -v->rolling_resistance * e.fn * tanh(omega * e.re / ROLL_SMOOTH_SPEED);
         const double mu = v->friction_scale * e.mu_road, vabs = fabs(e.vx);
         double slip = 0.0, damping = 1.0;
-        ForceLawParams fp;
+        const ForceLawParams *fp = &s->derived.force_law;
         ForceLawOutput a, b;
         int it;
-        force_params(v, &fp);
         for (it = 0; it < 4; ++it) { /* secant steps on the force law near zero slip */
-            force_law(&fp, e.fn, slip, 0.0, vabs, mu, &a);
-            force_law(&fp, e.fn, slip + 1e-6, 0.0, vabs, mu, &b);
+            force_law(fp, e.fn, slip, 0.0, vabs, mu, &a);
+            force_law(fp, e.fn, slip + 1e-6, 0.0, vabs, mu, &b);
             if (b.fx == a.fx) break;
             slip -= (a.fx - fx0) * 1e-6 / (b.fx - a.fx);
         }
         if (vabs < v->low_speed_threshold) { /* steady: V_sx = |V| slip, so the force sees slip (1 + k_vlow |V| / Kx) */
-            const double k0 = force_law_slip_stiffness(&fp, e.fn, mu);
+            const double k0 = force_law_slip_stiffness(fp, e.fn, mu);
             if (k0 > 0.0)
                 damping += 0.5 * v->low_speed_damping * (1.0 + cos(PI * vabs / v->low_speed_threshold)) * vabs / k0;
         }
@@ -487,6 +483,7 @@ static void hold_inputs(ModelState *s, const ModelData *v, double t) {
 fmi2Status model_initialize(ModelInstance *m) {
     ModelState *s = &m->snap.s;
     memset(s, 0, sizeof *s);
+    derive_params(&m->snap.v, &s->derived);
     if (ensure_road(m) != fmi2OK) return fmi2Error;
     hold_inputs(s, &m->snap.v, m->snap.time);
     return set_initial_state(m);
@@ -625,10 +622,12 @@ void model_outputs(ModelInstance *m) {
     s->outputs_friction = v->friction_scale;
 }
 
-/* A restored state (fmu_glue.h): the flags 0 or 1, every number finite (road_file, which
+/* A restored state (fmu_glue.h): the flags 0 or 1, every number finite, the derived parameters those
+ * of its parameters (road_file, which
  * names the loaded road, is checked as a string by the glue). */
 fmi2Status model_check_state(ModelInstance *m) {
     const ModelState *s = &m->snap.s;
+    DerivedParams d;
     const double values[] = { s->omega_rim, s->angle_rim, s->brake_torque, s->omega_belt, s->angle_belt,
                               s->belt_dx, s->belt_dz, s->belt_vx, s->belt_vz, s->slip_x, s->tread_y,
                               s->deflection_prev, s->in_capacity, s->in_time, s->outputs_time,
@@ -640,11 +639,15 @@ fmi2Status model_check_state(ModelInstance *m) {
         glue_check_finite(m, s->in_pos, 3, "in_pos") || glue_check_finite(m, s->in_vel, 3, "in_vel") ||
         glue_check_finite(m, s->in_axis, 3, "in_axis") || glue_check_index(m, s->locked, 0, 1, "locked") ||
         glue_check_index(m, s->stepped, 0, 1, "stepped") ||
-        glue_check_finite(m, s->cam_xc, 2, "cam_xc") || glue_check_finite(m, s->cam_h, 2, "cam_h") ||
-        glue_check_finite(m, s->cam_dh, 2, "cam_dh") || glue_check_index(m, s->cam_valid[0], 0, 1, "cam_valid[0]") ||
-        glue_check_index(m, s->cam_valid[1], 0, 1, "cam_valid[1]") ||
         glue_check_index(m, s->outputs_fresh, 0, 1, "outputs_fresh"))
         return fmi2Error;
+    derive_params(&m->snap.v, &d);
+    if (memcmp(&d, &s->derived, sizeof d) != 0) {
+        glue_log(m, fmi2Error, LOG_STATUS_ERROR,
+                 "FMU state: the force-law parameters and contact stiffness derived at initialization do not match "
+                 "the state's parameters");
+        return fmi2Error;
+    }
     return fmi2OK;
 }
 

@@ -3,7 +3,18 @@
 #ifndef MODEL_H
 #define MODEL_H
 
+#include "force_law.h"
+
+/* What evaluate() needs of the fixed parameters, computed once at initialization.  It is part of
+ * the state, so a restored state brings the values of its own parameters (model_check_state
+ * recomputes and compares them). */
 typedef struct {
+    ForceLawParams force_law;   /* the force-law parameters from the variable table */
+    double residual_stiffness;  /* N/m, contact spring in series with the sidewall spring */
+} DerivedParams;
+
+typedef struct {
+    DerivedParams derived;
     /* rim: spin DOF driven by the sidewall torque and the brake friction */
     double omega_rim;       /* rad/s, + rolling forward */
     double angle_rim;       /* rad, accumulated */
@@ -24,12 +35,8 @@ typedef struct {
     double in_capacity;
     double in_time;         /* s, time at which in_pos was given */
     int stepped;            /* a step has been taken since initialization */
-    /* the last exact cam heights (front, rear) and where: the next evaluation at nearly the same
-     * place (the first sub-step after the outputs at the same time) takes them to first order */
-    double cam_xc[2], cam_h[2], cam_dh[2];
-    int cam_valid[2];
-    /* the outputs were computed for this state at outputs_time (fmi2DoStep asks for them again
-     * before stepping; they depend on the held inputs only) */
+    /* the outputs were computed for this state at outputs_time (they depend on the held inputs
+     * only: a get after a set of inputs before the next step need not compute them again) */
     int outputs_fresh;
     double outputs_time, outputs_friction;
 } ModelState;

@@ -32,6 +32,8 @@ TYRE_API double road_x_last(const Road *r);
 /* Height, slope and friction scale at x: linear interpolation, flat (end values) beyond the ends.
  * r == NULL is the flat road z = 0 with friction scale 1. */
 TYRE_API void road_point(const Road *r, double x, double *z, double *slope, double *mu);
+/* The same result, for a caller moving along the road: the segment of its last call is tried first. */
+TYRE_API void road_point_near(Road *r, double x, double *z, double *slope, double *mu);
 
 /* Cam of semi-axes ae (along the road), be (normal), superellipse order ce >= 1.2, lower contour
  * E(u) = be (1 - (1 - |u/ae|^ce)^(1/ce)).  road_set_cam prepares per-segment tables (cheap if
@@ -39,5 +41,10 @@ TYRE_API void road_point(const Road *r, double x, double *z, double *slope, doub
  * rests on the profile with its centre at xc, h = max_{|u| <= ae} [z(xc + u) - E(u)], and dh/dxc. */
 TYRE_API void road_set_cam(Road *r, double ae, double be, double ce);
 TYRE_API void road_cam_height(const Road *r, double xc, double *h, double *dh);
+/* The same result (the same maximum of the same candidates) in tens of instructions: the full search
+ * above runs once per point of a grid of the cam centre, spaced by the mean node spacing, to find
+ * where the cam rests there (kept in r, filled on demand); between two grid points the resting
+ * point lies among the nodes between those two, and only they are searched (road.c). */
+TYRE_API void road_cam_height_grid(Road *r, double xc, double *h, double *dh);
 
 #endif
