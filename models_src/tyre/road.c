@@ -301,7 +301,7 @@ typedef struct {
 } CamSearch;
 
 /* The cam on node i (a convex corner: its height moves with the cam contour). */
-static void cam_node_candidate(const Road *r, size_t i, CamSearch *c) {
+static inline void cam_node_candidate(const Road *r, size_t i, CamSearch *c) {
     const double u = r->x[i] - c->xc;
     if (r->x[i] > c->lo && r->x[i] < c->hi && r->z[i] - cam_lower(r, u) > c->best) {
         const double h = r->z[i] - cam_shape(u, r->ae, r->be, r->ce);
@@ -310,7 +310,7 @@ static void cam_node_candidate(const Road *r, size_t i, CamSearch *c) {
 }
 
 /* The cam tangent to segment i, if the tangent point lies inside it. */
-static void cam_tangent_candidate(const Road *r, size_t i, CamSearch *c) {
+static inline void cam_tangent_candidate(const Road *r, size_t i, CamSearch *c) {
     const double xs = c->xc + r->ustar[i];
     if (xs > r->x[i] && xs < r->x[i + 1] && xs > c->lo && xs < c->hi) {
         const double h = r->z[i] + r->slope[i] * (xs - r->x[i]) - r->estar[i];
@@ -340,7 +340,7 @@ static int cam_visit(const Road *r, size_t k, CamSearch *c) {
     return 1;
 }
 
-static void cam_start(const Road *r, double xc, CamSearch *c) {
+static inline void cam_start(const Road *r, double xc, CamSearch *c) {
     c->xc = xc; c->lo = xc - r->ae; c->hi = xc + r->ae;
     c->best = -HUGE_VAL; c->dbest = 0.0;
     c->support = NO_SUPPORT;
@@ -384,7 +384,7 @@ void road_cam_height(const Road *r, double xc, double *h, double *dh) {
 }
 
 /* Support at grid point k, found by the full search on first use. */
-static CamSupport grid_support(Road *r, size_t k) {
+static inline CamSupport grid_support(Road *r, size_t k) {
     CamSupport *g = &r->grid[k];
     if (*g == 0) {
         CamSearch c;
