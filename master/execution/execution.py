@@ -351,7 +351,7 @@ class Execution:
                     while not events[0].time <= m * h + 1e-9 * h:
                         m += 1
                     seg_end = min(n_end, m)
-                n = loop.run_segment(n, seg_end, self._add_rows)
+                n = loop.run_segment(n, seg_end)
                 self._n = n
         except KernelStop as e:
             self._n = e.n
@@ -369,19 +369,11 @@ class Execution:
             self.fmu_seconds = loop.plan.fmu_seconds
             self.fmu_seconds_by_instance = {n: loop.ktasks[i].seconds for i, n in enumerate(self.order)}
 
-    def _add_rows(self, t: np.ndarray, r: np.ndarray, i: np.ndarray) -> None:
-        """Recorded rows from the compiled loop into the observers' block."""
-        k = 0
-        while k < len(t):
-            n = min(len(t) - k, self.block_rows - self._bn)
-            b = self._bn
-            self._bt[b:b + n] = t[k:k + n]
-            self._br[b:b + n] = r[k:k + n]
-            self._bi[b:b + n] = i[k:k + n]
-            self._bn += n
-            k += n
-            if self._bn == self.block_rows or _time.perf_counter() - self._flushed >= FLUSH_SECONDS:
-                self._flush()
+    def took_rows(self, n: int) -> None:
+        """The compiled loop wrote n samples into the block at its next free row."""
+        self._bn += n
+        if self._bn == self.block_rows or _time.perf_counter() - self._flushed >= FLUSH_SECONDS:
+            self._flush()
 
     def _run_python(self, n0: int, n_end: int) -> None:
         """The reference loop: the same plan as the compiled one, step by step in Python."""

@@ -268,28 +268,27 @@ class CompiledLoop:
         self._rp = (rvp, rrp)
         p.rec_sig_val, p.rec_sig_rate, p.rec_first = rvp, rrp, first
 
-    def run_segment(self, n_begin: int, n_end: int, sample) -> int:
-        """Run base steps [n_begin, n_end) in chunks; ``sample(t, reals, ints)`` takes recorded rows.
+    def run_segment(self, n_begin: int, n_end: int) -> int:
+        """Run base steps [n_begin, n_end) in chunks; recorded rows go straight into the execution's
+        block (``ex.took_rows`` hands a full one on).
 
         Returns the base step reached; raises KernelStop on a failure."""
         ex, p, r = self.ex, self.plan, self.result
         n = n_begin
         chunk = max(1, min(n_end - n_begin, 4 * len(ex.schedule)))
-        rows = ex.block_rows
-        bt = np.zeros(rows)
-        br = np.zeros((rows, len(self.rec_r)))
-        bi = np.zeros((rows, len(self.rec_i)), dtype=np.int32)
         while n < n_end:
             stop = min(n_end, n + chunk)
             self._signals_for(n, stop)
             c0 = _time.perf_counter()
             while n < stop:
-                code = self.lib.kernel_run(ctypes.byref(p), n, stop, _ptr(bt, ctypes.c_double),
-                                           _ptr(br, ctypes.c_double), _ptr(bi, ctypes.c_int), rows, ctypes.byref(r))
+                b = ex._bn  # the block's next free row
+                code = self.lib.kernel_run(ctypes.byref(p), n, stop, _ptr(ex._bt[b:], ctypes.c_double),
+                                           _ptr(ex._br[b:], ctypes.c_double), _ptr(ex._bi[b:], ctypes.c_int),
+                                           ex.block_rows - b, ctypes.byref(r))
                 n = r.n
                 ex.time, ex._n = n * ex.cfg.base_step, n  # before the rows reach anyone: an interrupt there
                 if r.rows:                                # leaves time and samples consistent
-                    sample(bt[:r.rows], br[:r.rows], bi[:r.rows])
+                    ex.took_rows(r.rows)
                 if code in (K_FMU_ERROR, K_NONFINITE):
                     raise KernelStop(code, r.n, r.task, r.call, r.type, r.status, r.slot)
             wall = _time.perf_counter() - c0

@@ -13,13 +13,14 @@
   up to the last block, readable as it is; ``abscosim recover RUN`` rebuilds both files from it.
   A run that closes its files (completed, failed or interrupted) removes the journal.
 
-Blocks go to the writer process, which encodes and writes them on the other core while the
-loop goes on.  The writer ignores Ctrl-C and closes both files when told, or when the master
+Blocks go to the writer process through shared memory, and it encodes and writes them on the
+other core while the loop goes on.  The writer ignores Ctrl-C and closes both files when told, or when the master
 process disappears, so a run that stops early leaves them closed and readable.  If the writer
 dies, the next block handed over raises RecorderError.
 """
 from __future__ import annotations
 
+import mmap
 import multiprocessing
 import os
 import queue
@@ -32,6 +33,9 @@ from .base import RunInfo
 
 MCAP_NAME, PARQUET_NAME, JOURNAL_NAME = "result.mcap", "result.parquet", "result.journal"
 PUT_TIMEOUT = 1.0   # s: a writer that takes no block for this long is checked for life
+# Blocks reach the writer through shared memory: N_SLOTS slots of SLOT_BYTES (pages are only used when
+# touched), reused in turn as the writer frees them; a larger block goes through the pipe.
+N_SLOTS, SLOT_BYTES = 3, 32 << 20
 
 
 class RecorderError(OSError):
@@ -85,6 +89,9 @@ class Recorder:
             # started now, before the FMUs load: it imports pyarrow meanwhile, and waits for start()
             ctx = multiprocessing.get_context("fork")
             self._queue = ctx.Queue(maxsize=64)
+            self._slots = mmap.mmap(-1, N_SLOTS * SLOT_BYTES)  # anonymous and shared with the forked writer
+            self._free = ctx.Semaphore(N_SLOTS)
+            self._next_slot = 0
             self._proc = ctx.Process(target=self._writer_main, args=(os.getpid(),), name="abscosim-recorder",
                                      daemon=False)
             self._proc.start()
@@ -103,7 +110,16 @@ class Recorder:
             self._writer.write(t, reals, ints)
             self.rows += len(t)
             return
-        msg = ("block", t.copy(), reals.copy(), ints.copy())
+        n = len(t)
+        if t.nbytes + reals.nbytes + ints.nbytes <= SLOT_BYTES:
+            while not self._free.acquire(timeout=PUT_TIMEOUT):
+                self._check_alive()
+            k, self._next_slot = self._next_slot, (self._next_slot + 1) % N_SLOTS
+            for a, b in zip(_slot_arrays(self._slots, k, n, reals.shape[1], ints.shape[1]), (t, reals, ints)):
+                a[...] = b
+            msg = ("slot", k, n, reals.shape[1], ints.shape[1])
+        else:
+            msg = ("block", t.copy(), reals.copy(), ints.copy())
         while True:
             try:
                 self._queue.put(msg, timeout=PUT_TIMEOUT)
@@ -111,7 +127,7 @@ class Recorder:
             except queue.Full:
                 self._check_alive()
         self._check_alive()
-        self.rows += len(t)
+        self.rows += n
 
     def _check_alive(self) -> None:
         if self._proc is not None and not self._proc.is_alive():
@@ -157,8 +173,11 @@ class Recorder:
                     _WRITER["waiting"] = False
                 if msg[0] == "start":
                     w = _Writer(RunInfo.from_json(msg[1]), self.mcap_path, self.parquet_path, self.journal_path)
+                elif msg[0] == "slot":
+                    w.write(*_slot_arrays(self._slots, *msg[1:]))  # both files get the whole block
+                    self._free.release()
                 elif msg[0] == "block":
-                    w.write(*msg[1:])  # both files get the whole block
+                    w.write(*msg[1:])
                 else:
                     status, message = msg[1], msg[2]
                     break
@@ -167,6 +186,15 @@ class Recorder:
         finally:
             if w is not None:
                 w.close(status, message)
+
+
+def _slot_arrays(slots: mmap.mmap, k: int, n: int, nr: int, ni: int):
+    """The times, reals and ints of an n-row block in shared-memory slot k (views, no copies)."""
+    base = k * SLOT_BYTES
+    t = np.frombuffer(slots, dtype=np.float64, count=n, offset=base)
+    r = np.frombuffer(slots, dtype=np.float64, count=n * nr, offset=base + 8 * n).reshape(n, nr)
+    i = np.frombuffer(slots, dtype=np.int32, count=n * ni, offset=base + 8 * n * (1 + nr)).reshape(n, ni)
+    return t, r, i
 
 
 class _Writer:
