@@ -248,22 +248,51 @@ static void noise_event(ModelInstance *m, WheelState *w, int side, double t, dou
     w->next_false_time = t - log(rng_uniform(&w->rng)) / v->false_pulse_rate;
 }
 
+/* The dsPIC's average of |V|: mean |A sin| = 2A/pi, first-order, exact for a held A. */
+static void rectified_update(const ModelData *v, const ModelState *s, WheelState *w, double amplitude) {
+    if (v->amplitude_average_time > 0.0)
+        w->rectified_mean += (2.0 * amplitude / PI_VALUE - w->rectified_mean) * s->rectified_gain;
+    else
+        w->rectified_mean = 2.0 * amplitude / PI_VALUE;
+}
+
+/* What a wheel's sub-steps share within one communication step: cell is floor(quarter-tooth
+ * index) of the ring angle at the start of the next sub-step, carried from one to the next (the
+ * value floor() gives: it is the cell of the previous sub-step's end); the air-gap factor of the
+ * air_gap_change input, held over the step. */
+typedef struct {
+    double cell, q_per_rad, gap_factor;
+} WheelStep;
+
 /* Advance one wheel over [t, t + h]: ring angle linear from its current value to the
- * extrapolated angle at t + h; events at the quarter-tooth positions in time order. */
-static fmi2Status wheel_substep(ModelInstance *m, int side, double t, double h) {
+ * extrapolated angle at t + h; events at the quarter-tooth positions in time order.  A sub-step
+ * that stays in its cell with no false pulse due has no event: only the ring angle and the
+ * rectified mean move. */
+static fmi2Status wheel_substep(ModelInstance *m, int side, double t, double h, WheelStep *ws) {
     const ModelData *v = &m->snap.v;
     WheelState *w = &m->snap.s.wheel[side];
-    const double te = t + h, eps = time_eps(te);
-    const double q_per_rad = 4.0 * (double)v->exciter_teeth / TWO_PI;  /* quarter teeth per rad */
+    const double te = t + h;
+    const double q_per_rad = ws->q_per_rad;  /* quarter teeth per rad */
     const double phi_a = w->ring_angle, phi_b = wheel_angle_at(w, te);
     const double qa = phi_a * q_per_rad, qb = phi_b * q_per_rad;
     const double omega = wheel_speed_at(w, t + 0.5 * h);
-    const double gap_change = side == 0 ? v->air_gap_change_l : v->air_gap_change_r;
-    const double amplitude = vr_amplitude(v, w, side, omega, gap_change);
-    const double na = floor(qa), nb = floor(qb);
-    const int dir = nb > na ? 1 : (nb < na ? -1 : 0);
-    double j = dir > 0 ? na + 1.0 : na, j_end = dir > 0 ? nb : nb + 1.0;
+    const double amplitude = v->vr_sensitivity * fabs(omega) * ws->gap_factor;
+    const double na = ws->cell;
+    double eps, nb, j, j_end;
+    int dir;
     long guard = 0;
+
+    if (qb >= na && qb < na + 1.0 && !(v->false_pulse_rate > 0.0 && w->next_false_time <= te + time_eps(te))) {
+        w->amplitude = amplitude;
+        w->ring_angle = phi_b;
+        rectified_update(v, &m->snap.s, w, amplitude);
+        return fmi2OK;
+    }
+    eps = time_eps(te);
+    nb = floor(qb);
+    dir = nb > na ? 1 : (nb < na ? -1 : 0);
+    j = dir > 0 ? na + 1.0 : na;
+    j_end = dir > 0 ? nb : nb + 1.0;
 
     /* more quarter-tooth edges than the event loop takes in one sub-step: a wheel angle the
      * sensor cannot follow (e.g. extrapolated from a 1e-15 s input interval); refuse, do not crawl */
@@ -295,11 +324,8 @@ static fmi2Status wheel_substep(ModelInstance *m, int side, double t, double h) 
         j += dir;
     }
     w->ring_angle = phi_b;
-    /* the dsPIC's average of |V|: mean |A sin| = 2A/pi, first-order, exact for a held A */
-    if (v->amplitude_average_time > 0.0)
-        w->rectified_mean += (2.0 * amplitude / PI_VALUE - w->rectified_mean) * m->snap.s.rectified_gain;
-    else
-        w->rectified_mean = 2.0 * amplitude / PI_VALUE;
+    ws->cell = nb;
+    rectified_update(v, &m->snap.s, w, amplitude);
     return fmi2OK;
 }
 
@@ -478,14 +504,19 @@ fmi2Status model_initialize(ModelInstance *m) {
     return fmi2OK;
 }
 
+/* One call per communication step: model_step splits it into the sub-steps of
+ * event_search_step itself, so the quarter-tooth cells carry over from one to the next. */
 double model_max_step(const ModelInstance *m) {
-    return m->snap.v.event_search_step;
+    (void)m;
+    return 0.0;
 }
 
-fmi2Status model_step(ModelInstance *m, double h) {
+/* One internal step [t, t + h]; ws[side] as wheel_substep keeps it, next[] the clocks' next
+ * sample times (noise, encoder, VBOX), kept here. */
+static fmi2Status substep(ModelInstance *m, double t, double h, WheelStep ws[2], double next[3]) {
     const ModelData *v = &m->snap.v;
     ModelState *s = &m->snap.s;
-    const double t = m->snap.time, te = t + h, eps = time_eps(te);
+    const double te = t + h, eps = time_eps(te);
     double phi_a[2], phi_b[2];
     int side;
     long n;  /* samples taken by a clock loop below, at most GLUE_MAX_SUBSTEPS per call */
@@ -495,52 +526,56 @@ fmi2Status model_step(ModelInstance *m, double h) {
         s->rectified_gain = v->amplitude_average_time > 0.0 ? 1.0 - exp(-h / v->amplitude_average_time) : 1.0;
         s->p_sensor_decay = v->p_sensor_time_constant > 0.0 ? exp(-h / v->p_sensor_time_constant) : 0.0;
     }
-    if (s->at_communication_point) {  /* the inputs were set for this communication point */
-        wheel_sample(&s->wheel[0], t, v->wheel_angle_l, v->omega_l);
-        wheel_sample(&s->wheel[1], t, v->wheel_angle_r, v->omega_r);
-        track_sample(&s->v_track, t, v->v_vehicle);
-        s->at_communication_point = 0;
-    }
     for (side = 0; side < 2; ++side) {
         phi_a[side] = s->wheel[side].ring_angle;
-        if (wheel_substep(m, side, t, h) != fmi2OK) return fmi2Error;
+        if (wheel_substep(m, side, t, h, &ws[side]) != fmi2OK) return fmi2Error;
         phi_b[side] = s->wheel[side].ring_angle;
     }
-    /* analogue-line noise, held between its samples: drawn when an output reads it */
-    for (n = 0;; ++n) {
-        const double tk = s->t_start + s->noise_index * v->noise_sample_period;
-        if (tk > te + eps) break;
-        if (n == GLUE_MAX_SUBSTEPS) {
-            glue_log(m, fmi2Error, LOG_STATUS_ERROR, "more than %ld analogue-noise samples in a step of %g s", n, h);
-            return fmi2Error;
+    /* the clocks below, each only when its next sample is due in this sub-step */
+    if (next[0] <= te + eps) {
+        /* analogue-line noise, held between its samples: drawn when an output reads it */
+        for (n = 0;; ++n) {
+            const double tk = s->t_start + s->noise_index * v->noise_sample_period;
+            if (tk > te + eps) break;
+            if (n == GLUE_MAX_SUBSTEPS) {
+                glue_log(m, fmi2Error, LOG_STATUS_ERROR, "more than %ld analogue-noise samples in a step of %g s", n, h);
+                return fmi2Error;
+            }
+            s->noise_index += 1.0;
         }
-        s->noise_index += 1.0;
+        next[0] = s->t_start + s->noise_index * v->noise_sample_period;
     }
-    /* encoder samples: ring angle interpolated within the step */
-    for (n = 0;; ++n) {
-        const double tk = s->t_start + s->encoder_index * v->encoder_sample_period;
-        if (tk > te + eps) break;
-        if (n == GLUE_MAX_SUBSTEPS) {
-            glue_log(m, fmi2Error, LOG_STATUS_ERROR, "more than %ld encoder samples in a step of %g s", n, h);
-            return fmi2Error;
+    if (next[1] <= te + eps) {
+        /* encoder samples: ring angle interpolated within the step */
+        for (n = 0;; ++n) {
+            const double tk = s->t_start + s->encoder_index * v->encoder_sample_period;
+            if (tk > te + eps) break;
+            if (n == GLUE_MAX_SUBSTEPS) {
+                glue_log(m, fmi2Error, LOG_STATUS_ERROR, "more than %ld encoder samples in a step of %g s", n, h);
+                return fmi2Error;
+            }
+            for (side = 0; side < 2; ++side) {
+                const double f = clamp((tk - t) / h, 0.0, 1.0);
+                encoder_push(v, &s->wheel[side], s->encoder_n, phi_a[side] + (phi_b[side] - phi_a[side]) * f,
+                             v->encoder_sample_period);
+            }
+            s->encoder_index += 1.0;
         }
-        for (side = 0; side < 2; ++side) {
-            const double f = clamp((tk - t) / h, 0.0, 1.0);
-            encoder_push(v, &s->wheel[side], s->encoder_n, phi_a[side] + (phi_b[side] - phi_a[side]) * f,
-                         v->encoder_sample_period);
-        }
-        s->encoder_index += 1.0;
+        next[1] = s->t_start + s->encoder_index * v->encoder_sample_period;
     }
-    /* VBOX: measure on its own clock, output after the latency */
-    for (n = 0;; ++n) {
-        const double tk = s->t_start + s->vbox_index / v->vbox_update_rate;
-        if (tk > te + eps) break;
-        if (n == GLUE_MAX_SUBSTEPS) {
-            glue_log(m, fmi2Error, LOG_STATUS_ERROR, "more than %ld VBOX samples in a step of %g s", n, h);
-            return fmi2Error;
+    if (next[2] <= te + eps) {
+        /* VBOX: measure on its own clock, output after the latency */
+        for (n = 0;; ++n) {
+            const double tk = s->t_start + s->vbox_index / v->vbox_update_rate;
+            if (tk > te + eps) break;
+            if (n == GLUE_MAX_SUBSTEPS) {
+                glue_log(m, fmi2Error, LOG_STATUS_ERROR, "more than %ld VBOX samples in a step of %g s", n, h);
+                return fmi2Error;
+            }
+            vbox_push(s, tk + v->vbox_latency, vbox_measure(v, s, track_value(&s->v_track, tk)));
+            s->vbox_index += 1.0;
         }
-        vbox_push(s, tk + v->vbox_latency, vbox_measure(v, s, track_value(&s->v_track, tk)));
-        s->vbox_index += 1.0;
+        next[2] = s->t_start + s->vbox_index / v->vbox_update_rate;
     }
     while (s->vbox_count > 0 && s->vbox_release[s->vbox_head] <= te + eps) {
         s->vbox_out = s->vbox_value[s->vbox_head];
@@ -555,6 +590,51 @@ fmi2Status model_step(ModelInstance *m, double h) {
             s->p_lagged[side] = p_in + (s->p_lagged[side] - p_in) * s->p_sensor_decay;
         else
             s->p_lagged[side] = p_in;
+    }
+    return fmi2OK;
+}
+
+/* The communication step [t0, t0 + H] in equal sub-steps no longer than event_search_step, with
+ * the glue's arithmetic (fmu_glue.c, fmi2DoStep): n = ceil(H / step - 1e-9), h = H / n, sub-step
+ * k from t0 + k h. */
+fmi2Status model_step(ModelInstance *m, double H) {
+    const ModelData *v = &m->snap.v;
+    ModelState *s = &m->snap.s;
+    const double t0 = m->snap.time, n_steps = ceil(H / v->event_search_step - 1e-9);
+    const double q_per_rad = 4.0 * (double)v->exciter_teeth / TWO_PI;
+    WheelStep ws[2];
+    double next[3], h;
+    long n, k;
+    int side;
+    if (!(n_steps <= (double)GLUE_MAX_SUBSTEPS)) {
+        glue_log(m, fmi2Error, LOG_STATUS_ERROR, "a step of %g s needs %g internal steps of at most event_search_step "
+                 "= %g s, more than %ld: use shorter communication steps", H, n_steps, v->event_search_step,
+                 GLUE_MAX_SUBSTEPS);
+        return fmi2Error;
+    }
+    n = n_steps < 1.0 ? 1 : (long)n_steps;
+    h = H / (double)n;
+    if (s->at_communication_point) {  /* the inputs were set for this communication point */
+        wheel_sample(&s->wheel[0], t0, v->wheel_angle_l, v->omega_l);
+        wheel_sample(&s->wheel[1], t0, v->wheel_angle_r, v->omega_r);
+        track_sample(&s->v_track, t0, v->v_vehicle);
+        s->at_communication_point = 0;
+    }
+    for (side = 0; side < 2; ++side) {
+        WheelState *w = &s->wheel[side];
+        ws[side].cell = floor(w->ring_angle * q_per_rad);
+        ws[side].q_per_rad = q_per_rad;
+        ws[side].gap_factor = gap_factor(v, w, side, side == 0 ? v->air_gap_change_l : v->air_gap_change_r);
+    }
+    next[0] = s->t_start + s->noise_index * v->noise_sample_period;
+    next[1] = s->t_start + s->encoder_index * v->encoder_sample_period;
+    next[2] = s->t_start + s->vbox_index / v->vbox_update_rate;
+    for (k = 0; k < n; ++k) {
+        const double t = t0 + (double)k * h;
+        if (substep(m, t, h, ws, next) != fmi2OK) {
+            glue_log(m, fmi2Error, LOG_STATUS_ERROR, "the sensors failed at t = %.9g", t);
+            return fmi2Error;
+        }
     }
     return fmi2OK;
 }
