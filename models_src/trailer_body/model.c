@@ -1000,7 +1000,9 @@ void model_outputs(ModelInstance *m) {
         v->energy_mech = v->energy_kinetic + v->energy_potential;
     }
 
-    hitch_position(s, x, hitch);
+    /* hitch_position with the R of this state (computed once here) */
+    mat_vec(R, s->p_h, hitch);
+    for (i = 0; i < 3; ++i) hitch[i] += r[i];
     v->hitch_x = hitch[0]; v->hitch_y = hitch[1]; v->hitch_z = hitch[2];
     hitch_setup(v, m->snap.time < 0.0, 0, &rows);
     for (i = 0; i < rows.n_rows; ++i) {
