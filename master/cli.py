@@ -15,8 +15,12 @@ import tomllib
 import warnings
 from pathlib import Path
 
-from . import __version__, paths
-from .errors import SimulationError, UserError
+# one BLAS thread: the command line does no large linear algebra, and on a small machine an idle BLAS
+# thread spinning beside the stepping loop or the recorder's writer costs them a core (set before numpy loads)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from . import __version__, paths  # noqa: E402
+from .errors import SimulationError, UserError  # noqa: E402
 
 # tools living in their own modules: command -> (module, help)
 TOOLS = {

@@ -118,7 +118,7 @@ def mf_reference(p, fz, slip, tan_alpha=0.0, mu_scale=1.0):
     g_xa = np.cos(p["rcx1"] * np.arctan(p["rbx1"] * np.cos(np.arctan(p["rbx2"] * kappa)) * a))
     g_yk = np.cos(p["rcy1"] * np.arctan(p["rby1"] * np.cos(np.arctan(p["rby2"] * a)) * kappa))
     fx, fy = g_xa * fx0, g_yk * fy0
-    trail = p["qdz1"] * p["unloaded_radius"] * fz / fz0 * np.cos(p["qcz1"] * np.arctan(p["qbz1"] * np.arctan(a)))
+    trail = p["qdz1"] * p["unloaded_radius"] * fz / fz0 * np.cos(p["qcz1"] * np.arctan(p["qbz1"] * a))  # alpha* = tan
     return fx, fy, -trail * fy
 
 
@@ -133,7 +133,7 @@ def burckhardt_reference(p, surface, fz, slip, tan_alpha=0.0, speed=10.0, mu_sca
                                                / p["fz_nominal"], 0.1), 0.0)
     fx, fy = -mu * fz * slip / s, -mu * fz * tan_alpha / s
     trail = p["qdz1"] * p["unloaded_radius"] * fz / p["fz_nominal"] * np.cos(
-        p["qcz1"] * np.arctan(p["qbz1"] * np.arctan(tan_alpha)))
+        p["qcz1"] * np.arctan(p["qbz1"] * tan_alpha))
     return fx, fy, -trail * fy
 
 

@@ -108,8 +108,9 @@ void force_law(const ForceLawParams *p, double fz, double slip, double tan_alpha
         out->slip_slope = gxa * dfx0 + fx0 * dgxa; /* -dfx/dslip = dfx/dkappa */
     }
     {
-        /* aligning moment: pneumatic trail t = QDZ1 R0 (Fz/Fz0) cos(QCZ1 atan(QBZ1 alpha)) behind the contact centre */
-        const double trail = p->qdz1 * p->unloaded_radius * (fz / fz0) * cos(p->qcz1 * atan(p->qbz1 * atan(tan_alpha)));
+        /* aligning moment: pneumatic trail t = QDZ1 R0 (Fz/Fz0) cos(QCZ1 atan(QBZ1 alpha*)) behind the contact
+         * centre, with Pac2002's alpha* = tan(alpha) (as the lateral force) */
+        const double trail = p->qdz1 * p->unloaded_radius * (fz / fz0) * cos(p->qcz1 * atan(p->qbz1 * tan_alpha));
         out->mz = -trail * out->fy;
     }
 }
