@@ -412,5 +412,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
 
+def entry() -> int:
+    """The ``abscosim`` command: main(), then the objects left are frozen so that the interpreter's
+    exit does not walk them all once more (tens of milliseconds after a run; nothing is left to free)."""
+    code = main()
+    import gc
+    gc.freeze()
+    return code
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())

@@ -6,9 +6,10 @@ RUN_DIR is a run folder (``abscosim run ... --out RUN_DIR``) recorded at the bas
 rate groups (``--output-interval 0.00025``): its resolved.toml gives the instance's parameters
 and the connections into it, summary.json the execution order, result.parquet the recorded
 outputs of the instances (and signals) that feed it.  Writes OUT_PREFIX.params (``name = value``
-lines: the parameters, then the inputs at the start, which the master sets in initialization) and OUT_PREFIX.csv (time, then the instance's connected inputs), one row per step of the
-instance, with the values the master gave it for that step, so that fmu_cost replays the
-instance as it ran in the system.  Prints the step to give fmu_cost.
+lines: the parameters, then the inputs at the start, which the master sets in initialization) and
+OUT_PREFIX.csv (time, then the instance's connected inputs), one row per step of the instance,
+with the values the master gave it for that step, so that fmu_cost replays the instance as it ran
+in the system.  Prints the step to give fmu_cost.
 """
 from __future__ import annotations
 
