@@ -113,10 +113,39 @@ def _num(x):
     return x if math.isfinite(x) else None
 
 
+@lru_cache(maxsize=None)
+def _fmi2_schema():
+    """fmpy's FMI 2.0 modelDescription schema, loaded once (fmpy loads it for every file it validates)."""
+    import os
+
+    import fmpy
+    from lxml import etree
+    return etree.XMLSchema(file=os.path.join(os.path.dirname(fmpy.__file__), "schema", "fmi2",
+                                             "fmi2ModelDescription.xsd"))
+
+
+def _model_description(path: Path, root):
+    """fmpy's read_model_description with its validation (the schema, then validate_model_description),
+    the schema loaded once per process."""
+    from fmpy import read_model_description, validation
+    from fmpy.model_description import ValidationError
+    if root.get("fmiVersion") != "2.0":
+        return read_model_description(str(path))
+    schema = _fmi2_schema()
+    if not schema.validate(root):
+        raise ValidationError([f"{e.level_name} (line {e.line}, column {e.column}): {e.message}"
+                               for e in schema.error_log])
+    md = read_model_description(str(path), validate=False)
+    problems = validation.validate_model_description(md)
+    if problems:
+        raise ValidationError(problems)
+    return md
+
+
 @lru_cache(maxsize=128)
 def _read(path: Path, mtime_ns: int, size: int) -> ModelInfo:
-    from fmpy import read_model_description
-    md = read_model_description(str(path))
+    root = _xml_root(path)
+    md = _model_description(path, root)
     variables = read_variables(md)
     cs = md.coSimulation
     de = md.defaultExperiment
@@ -125,7 +154,7 @@ def _read(path: Path, mtime_ns: int, size: int) -> ModelInfo:
                      fmi_version=md.fmiVersion, co_simulation=cs is not None, description=md.description or "",
                      variables=MappingProxyType(variables),
                      feedthrough=MappingProxyType(read_feedthrough(md, variables)), default_step=step,
-                     constants=MappingProxyType(_constants(path)),
+                     constants=MappingProxyType(_constants(root)),
                      unit_definitions=MappingProxyType(_unit_definitions(md)))
 
 
@@ -139,13 +168,18 @@ def _unit_definitions(md) -> dict[str, tuple[tuple[int, ...], float, float]]:
     return out
 
 
-def _constants(path: Path) -> dict[str, float]:
-    """<VendorAnnotations><Tool name="abscosim"><Constants> of the FMU's modelDescription.xml."""
+def _xml_root(path: Path):
+    """The root element of the FMU's modelDescription.xml (no entities, no network, no DTD)."""
     import zipfile
+
     from lxml import etree
     with zipfile.ZipFile(path) as z:
         xml = z.read("modelDescription.xml")
-    root = etree.fromstring(xml, etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False))
+    return etree.fromstring(xml, etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False))
+
+
+def _constants(root) -> dict[str, float]:
+    """<VendorAnnotations><Tool name="abscosim"><Constants> of the FMU's modelDescription.xml."""
     out = {}
     for c in root.iterfind("VendorAnnotations/Tool[@name='abscosim']/Constants/Constant"):
         v = float(c.get("value"))
