@@ -3,9 +3,13 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
+import os
+import signal
 import textwrap
 
 import numpy as np
+import pandas as pd
 import pytest
 from scipy.integrate import solve_ivp
 
@@ -446,3 +450,28 @@ def test_parameter_taken_from_another_instance(tmp_path, oscillator_fmu):
         load(write(tmp_path, circle, "c.toml"))
     with pytest.raises(ScenarioError, match="names no variable"):
         load(write(tmp_path, text.replace('from = "osc.mass"', 'from = "osc.nothing"'), "d.toml"))
+
+
+def test_a_killed_writer_fails_the_run_and_the_other_file_stays_readable(tmp_path):
+    """The MCAP writer process is killed after the first block: the next block handed over reports it
+    (SimulationError naming the recorder), the Parquet writer closes its file, which opens with the
+    blocks it took, and nothing hangs."""
+    class KillMcapWriter:
+        def start(self, info):
+            pass
+
+        def block(self, t, reals, ints):
+            for p in multiprocessing.active_children():
+                if p.name == "abscosim-recorder-0":  # the first writer: result.mcap
+                    os.kill(p.pid, signal.SIGKILL)
+
+        def finish(self, status, message=""):
+            pass
+
+    cfg = load("abs_smooth_30kmh", ["stop_time=7.0"])
+    with pytest.raises(SimulationError, match="recorder process died") as e:
+        run_scenario(cfg, tmp_path / "run", progress=False, observers=[KillMcapWriter()])
+    assert e.value.summary["status"] == "failed"
+    df = pd.read_parquet(tmp_path / "run" / "result.parquet")
+    assert len(df) >= 2000 and df["time"].iloc[0] == 0.0
+    assert (tmp_path / "run" / "result.journal").exists()  # a file is torn: the journal is kept to recover

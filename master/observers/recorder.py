@@ -1,4 +1,4 @@
-"""The recorder: one MCAP file and one Parquet table of a run, written by a writer process.
+"""The recorder: one MCAP file and one Parquet table of a run, written by two writer processes.
 
 * ``result.mcap``: one channel per recorded instance (and ``/signals``), protobuf messages whose
   field names are the variable names (Foxglove message paths address them: ``/tyre_l.fz``), the
@@ -13,10 +13,12 @@
   up to the last block, readable as it is; ``abscosim recover RUN`` rebuilds both files from it.
   A run that closes its files (completed, failed or interrupted) removes the journal.
 
-Blocks go to the writer process through shared memory, and it encodes and writes them on the
-other core while the loop goes on.  The writer ignores Ctrl-C and closes both files when told, or when the master
-process disappears, so a run that stops early leaves them closed and readable.  If the writer
-dies, the next block handed over raises RecorderError.
+Blocks go through shared memory to two writer processes, one for the MCAP file and one for the
+Parquet file and the journal, which encode and write them on the other core while the loop goes on
+and, after the run, finish their last blocks at once on both cores.  The writers ignore Ctrl-C and
+close their files when told, or when the master process disappears, so a run that stops early
+leaves them closed and readable; the recorder removes the journal once both have closed theirs.
+If a writer dies, the next block handed over raises RecorderError.
 """
 from __future__ import annotations
 
@@ -36,6 +38,7 @@ PUT_TIMEOUT = 1.0   # s: a writer that takes no block for this long is checked f
 # Blocks reach the writer through shared memory: N_SLOTS slots of SLOT_BYTES (pages are only used when
 # touched), reused in turn as the writer frees them; a larger block goes through the pipe.
 N_SLOTS, SLOT_BYTES = 3, 32 << 20
+WRITER_NICE = 10   # the writers' scheduling priority below the master's
 
 
 class RecorderError(OSError):
@@ -73,8 +76,10 @@ def mcap_field(name: str) -> str:
 class Recorder:
     """Observer that writes result.mcap and result.parquet (``formats``) into a run folder.
 
-    The files are written by a writer process, or in this process (``inline``, and always inside a
-    daemonic process such as a pool worker, which may not start children)."""
+    The files are written by writer processes, one for the MCAP file and one for the Parquet file
+    and the journal, so that after the run both finish at once on two cores; or in this process
+    (``inline``, and always inside a daemonic process such as a pool worker, which may not start
+    children)."""
 
     def __init__(self, out_dir: Path, formats=("mcap", "parquet"), inline: bool = False):
         self.out_dir = Path(out_dir)
@@ -83,18 +88,24 @@ class Recorder:
         self.journal_path = self.out_dir / JOURNAL_NAME
         self.inline = inline or multiprocessing.current_process().daemon
         self.rows = 0
-        self._proc = None
         self._writer = None
+        self._procs = []   # per writer process: (process, queue, semaphore of free slots)
         if not self.inline:
-            # started now, before the FMUs load: it imports pyarrow meanwhile, and waits for start()
+            # started now, before the FMUs load: they import pyarrow meanwhile, and wait for start()
             ctx = multiprocessing.get_context("fork")
-            self._queue = ctx.Queue(maxsize=64)
-            self._slots = mmap.mmap(-1, N_SLOTS * SLOT_BYTES)  # anonymous and shared with the forked writer
-            self._free = ctx.Semaphore(N_SLOTS)
+            self._slots = mmap.mmap(-1, N_SLOTS * SLOT_BYTES)  # anonymous and shared with the forked writers
             self._next_slot = 0
-            self._proc = ctx.Process(target=self._writer_main, args=(os.getpid(),), name="abscosim-recorder",
-                                     daemon=False)
-            self._proc.start()
+            # the files each writer writes (mcap, parquet, journal): the journal beside the Parquet file
+            self._parts = [p for p in ((self.mcap_path, None, None), (None, self.parquet_path, self.journal_path))
+                           if p[0] or p[1]]
+            if len(self._parts) == 1:
+                self._parts = [(self.mcap_path, self.parquet_path, self.journal_path)]
+            for k in range(len(self._parts)):
+                q, free = ctx.Queue(maxsize=64), ctx.Semaphore(N_SLOTS)
+                self._procs.append((ctx.Process(target=self._writer_main, args=(os.getpid(), k, q, free),
+                                                name=f"abscosim-recorder-{k}", daemon=False), q, free))
+            for proc, _, _ in self._procs:
+                proc.start()
 
     # -- observer interface --
     def start(self, info: RunInfo) -> None:
@@ -102,7 +113,8 @@ class Recorder:
         if self.inline:
             self._writer = _Writer(info, self.mcap_path, self.parquet_path, self.journal_path)
             return
-        self._queue.put(("start", info.to_json()))
+        for _, q, _ in self._procs:
+            q.put(("start", info.to_json()))
         self._check_alive()
 
     def block(self, t: np.ndarray, reals: np.ndarray, ints: np.ndarray) -> None:
@@ -112,52 +124,74 @@ class Recorder:
             return
         n = len(t)
         if t.nbytes + reals.nbytes + ints.nbytes <= SLOT_BYTES:
-            while not self._free.acquire(timeout=PUT_TIMEOUT):
-                self._check_alive()
+            for _, _, free in self._procs:  # the next slot, once every writer is done with it
+                while not free.acquire(timeout=PUT_TIMEOUT):
+                    self._check_alive()
             k, self._next_slot = self._next_slot, (self._next_slot + 1) % N_SLOTS
             for a, b in zip(_slot_arrays(self._slots, k, n, reals.shape[1], ints.shape[1]), (t, reals, ints)):
                 a[...] = b
             msg = ("slot", k, n, reals.shape[1], ints.shape[1])
         else:
             msg = ("block", t.copy(), reals.copy(), ints.copy())
-        while True:
-            try:
-                self._queue.put(msg, timeout=PUT_TIMEOUT)
-                break
-            except queue.Full:
-                self._check_alive()
+        for _, q, _ in self._procs:
+            while True:
+                try:
+                    q.put(msg, timeout=PUT_TIMEOUT)
+                    break
+                except queue.Full:
+                    self._check_alive()
         self._check_alive()
         self.rows += n
 
     def _check_alive(self) -> None:
-        if self._proc is not None and not self._proc.is_alive():
-            code = self._proc.exitcode
-            self._proc = None
-            raise RecorderError(f"the recorder process died (exit code {code}); {self.mcap_path} and "
-                                f"{self.parquet_path} hold what it wrote before")
+        for proc, _, _ in self._procs:
+            if not proc.is_alive():
+                code = proc.exitcode
+                self._stop_writers()
+                raise RecorderError(f"a recorder process died (exit code {code}); {self.mcap_path} and "
+                                    f"{self.parquet_path} hold what was written before")
+
+    def _stop_writers(self) -> None:
+        procs, self._procs = self._procs, []
+        for proc, q, _ in procs:
+            try:  # a writer never started closes nothing and writes no files
+                q.put(("finish", "failed", "another recorder process died"), timeout=1.0)
+            except queue.Full:
+                proc.terminate()
+        for proc, _, _ in procs:
+            proc.join()
 
     def finish(self, status: str, message: str = "") -> None:
         if self._writer is not None:
             w, self._writer = self._writer, None
             w.close(status, message)
+            self.journal_path.unlink(missing_ok=True)  # both files are whole: the journal is not needed
             return
-        if self._proc is None:
+        if not self._procs:
             return
-        proc, self._proc = self._proc, None
-        try:  # a writer never started closes nothing and writes no files
-            self._queue.put(("finish", status, message), timeout=5.0)
-        except queue.Full:
-            proc.terminate()
-        proc.join()
-        if proc.exitcode != 0:
+        procs, self._procs = self._procs, []
+        for proc, q, _ in procs:
+            try:  # a writer never started closes nothing and writes no files
+                q.put(("finish", status, message), timeout=5.0)
+            except queue.Full:
+                proc.terminate()
+        for proc, _, _ in procs:
+            proc.join()
+        codes = [proc.exitcode for proc, _, _ in procs]
+        if any(codes):
             raise RecorderError(f"the recorder failed writing {self.mcap_path} / {self.parquet_path} "
-                                f"(exit code {proc.exitcode})")
+                                f"(exit codes {codes})")
+        self.journal_path.unlink(missing_ok=True)  # both files are whole: the journal is not needed
 
-    # ---- the writer process ----
-    def _writer_main(self, parent: int) -> None:
+    # ---- a writer process ----
+    def _writer_main(self, parent: int, part: int, q, free) -> None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # the master decides when to stop
         signal.signal(signal.SIGTERM, _parent_gone)
         _die_with_parent()
+        try:  # background work: where the writers and the stepping loop share a core, the loop goes first
+            os.nice(WRITER_NICE)
+        except OSError:
+            pass
         import pyarrow.parquet  # noqa: F401  (imported while the master loads the FMUs)
         import zstandard  # noqa: F401
         w = None
@@ -166,16 +200,16 @@ class Recorder:
             while os.getppid() == parent and not _WRITER["stop"]:
                 try:
                     _WRITER["waiting"] = True
-                    msg = self._queue.get(timeout=1.0)
+                    msg = q.get(timeout=1.0)
                 except queue.Empty:
                     continue
                 finally:
                     _WRITER["waiting"] = False
                 if msg[0] == "start":
-                    w = _Writer(RunInfo.from_json(msg[1]), self.mcap_path, self.parquet_path, self.journal_path)
+                    w = _Writer(RunInfo.from_json(msg[1]), *self._parts[part])
                 elif msg[0] == "slot":
-                    w.write(*_slot_arrays(self._slots, *msg[1:]))  # both files get the whole block
-                    self._free.release()
+                    w.write(*_slot_arrays(self._slots, *msg[1:]))  # its files get the whole block
+                    free.release()
                 elif msg[0] == "block":
                     w.write(*msg[1:])
                 else:
@@ -239,6 +273,15 @@ class _Writer:
             self.mcap.add_metadata(name, {str(a): str(b) for a, b in data.items()})
 
     def write(self, t: np.ndarray, r: np.ndarray, i: np.ndarray) -> None:
+        if self.journal is not None or self.pq is not None:
+            self._write_arrow(t, r, i)
+        if self.mcap is None:
+            return
+        cols = [[r[:, x[1]] if x[0] == "r" else (i[:, x[1]] != 0 if x[2] else i[:, x[1]]) for x in lay]
+                for lay in self.layout]
+        self.mcap.write_block(t, cols)
+
+    def _write_arrow(self, t: np.ndarray, r: np.ndarray, i: np.ndarray) -> None:
         pa = self.pa
         n = len(t)
         # arrays from their buffers: no per-column conversion (and pa.array would import pandas)
@@ -258,11 +301,6 @@ class _Writer:
             self.jsink.flush()
         if self.pq is not None:
             self.pq.write_batch(batch)
-        if self.mcap is None:
-            return
-        cols = [[r[:, x[1]] if x[0] == "r" else (i[:, x[1]] != 0 if x[2] else i[:, x[1]]) for x in lay]
-                for lay in self.layout]
-        self.mcap.write_block(t, cols)
 
     def close(self, status: str, message: str) -> None:
         try:
@@ -272,10 +310,9 @@ class _Writer:
                 self.mcap.add_metadata("status", {"status": status, "message": message})
                 self.mcap.finish()
         finally:
-            if self.journal is not None:
+            if self.journal is not None:  # removed by the recorder once every file is closed
                 self.journal.close()
                 self.jsink.close()
-                self.journal_path.unlink(missing_ok=True)  # both files are whole: the journal is not needed
 
 
 def read_journal(path: Path):
