@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import ctypes
 import math
+import re
 import struct
+import sys
 
 import pytest
 
@@ -11,6 +13,9 @@ from conftest import ROOT
 from fmi_hostile import field_offsets
 from fmi_hostile_worker import CHECKSUM_OFFSET, HEADER_SIZE, fnv1a
 from master.execution.fmi import FMU, FMUError
+
+sys.path.insert(0, str(ROOT / "models_src"))
+import fmugen  # noqa: E402
 
 
 @pytest.fixture
@@ -336,3 +341,19 @@ def test_state_from_before_initialization(oscillator_fmu):
     finally:
         a.free()
         fmu.cleanup()
+
+
+@pytest.mark.parametrize("model", sorted(p.parent.name for p in (ROOT / "models_src").glob("*/variables.toml")))
+def test_real_outputs_lead_the_variable_struct_in_table_order(model):
+    """The glue checks the outputs after each step as the first doubles of ModelData and names the i-th
+    non-finite one by model_real_outputs[i]: the generated struct must start with exactly the Real
+    outputs, in the order of that list (the C side asserts that they sit side by side)."""
+    t = fmugen.load_table(ROOT / "models_src" / model)
+    header, source = fmugen.model_vars_h(t), fmugen.model_vars_c(t)
+    fields = re.findall(r"^    (\w+) (\w+)(?:\[GLUE_STRING_MAX\])?; /\*", header.split("typedef struct {")[1], re.M)
+    listed = [int(i) for i in re.search(r"model_real_outputs\[\] = \{([^}]*)\}", source).group(1).split(",")]
+    n = int(re.search(r"model_n_real_outputs = (\d+);", source).group(1))
+    outputs = [t.variables[i].name for i in listed[:n]]
+    assert [name for _, name in fields[:n]] == outputs
+    assert all(ctype == "double" for ctype, _ in fields[:n])
+    assert outputs == [v.name for v in t.variables if v.type == "Real" and v.causality == "output"]

@@ -401,16 +401,18 @@ static fmi2Status initialize_model(ModelInstance *m) {
 
 /* The outputs from the state and the inputs; a status OK promises finite Real outputs. */
 static fmi2Status compute_outputs(ModelInstance *m, const char *fn) {
+    /* the Real outputs are the first doubles of ModelData in table order (model_vars.h): the i-th is the
+     * variable model_real_outputs[i] */
+    const double *y = (const double *)&m->snap.v;
     size_t i;
     m->snap.outputs_valid = 0;
     model_outputs(m);
     for (i = 0; i < model_n_real_outputs; ++i) {
-        const VarInfo *vi = &model_var_info[model_real_outputs[i]];
-        const double x = *(const double *)value_address(m, vi);
-        if (!isfinite(x)) {
+        if (!isfinite(y[i])) {
+            const VarInfo *vi = &model_var_info[model_real_outputs[i]];
             glue_log(m, fmi2Error, LOG_STATUS_ERROR,
                      "%s: output %s = %g at t = %.9g s is not a finite number (state or inputs beyond what the "
-                     "model can represent)", fn, vi->name, x, m->snap.time);
+                     "model can represent)", fn, vi->name, y[i], m->snap.time);
             return fmi2Error;
         }
     }
@@ -503,7 +505,7 @@ static int set_value_refused(ModelInstance *m, const char *fn, const VarInfo *vi
  * (inlined: it runs for every value set). */
 static inline int set_value_ok(ModelInstance *m, const char *fn, const VarInfo *vi, double x) {
     if (!(m->fmi_state & ST_STEP_DONE) && vi->causality == CA_PARAMETER) return 1;
-    if (isfinite(x) && value_in_range(vi, x)) return 1;
+    if (x >= vi->lo && x <= vi->hi) return 1;  /* false for NaN and +-inf too */
     return set_value_refused(m, fn, vi, x);
 }
 

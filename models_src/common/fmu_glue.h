@@ -51,6 +51,7 @@ typedef struct {
     size_t offset;          /* offset of the value inside ModelData */
     int has_min, has_max;
     double min, max;
+    double lo, hi;          /* min and max, or -+DBL_MAX: lo <= x <= hi is the whole check of a finite x */
 } VarInfo;
 
 /* log categories, in the order of modelDescription.xml */
