@@ -151,25 +151,6 @@ typedef struct {
     double pos[3], vel[3], axis[3];
 } HubInput;
 
-typedef struct {
-    double a[3], el[3], eu[3];    /* spin axis, wheel-plane longitudinal and up axes (world-vertical based) */
-    double ph[3], vh[3];          /* hub position, velocity */
-    double pb[3], vb[3];          /* belt centre position, velocity */
-    double w, slope, dwdx, mu_road, half_length;
-    double n[3], tl[3], tt[3];    /* road normal, road tangent in the heading, lateral */
-    double rho, rho_dot, deflection;
-    int contact;
-    double fn, fx, fy, mz;
-    double vx, vy, re, rl;
-    double slip, tan_alpha;       /* relaxed slip, tan(slip angle) */
-    double vsx;                   /* longitudinal slip velocity of the belt on the road, + braking */
-    double sigma_x;               /* relaxation length at the relaxed slip (follows the local slip stiffness) */
-    double fc_l, fc_u, fc_a;      /* contact force on the belt along e_long, e_up, spin axis */
-    double fsw_l, fsw_u;          /* sidewall force on the belt */
-    double g_u;                   /* gravity on the belt along e_up */
-    double t_sw;                  /* sidewall torque on the rim */
-    double t_belt;                /* contact + rolling resistance torque on the belt */
-} Eval;
 
 static void hub_input_at(const ModelState *s, double t, HubInput *in) {
     int k;
@@ -526,7 +507,10 @@ fmi2Status model_step(ModelInstance *m, double h) {
     const double t = m->snap.time;
     HubInput in;
     Eval e;
-    int changed;
+    int changed, reuse;
+    /* the first sub-step starts from the evaluation the outputs made at this time for this state (with the
+     * hub extrapolated from the last communication point), if nothing but the inputs changed since */
+    reuse = s->stepped && s->outputs_fresh && s->outputs_time == t && s->outputs_friction == v->friction_scale;
     s->outputs_fresh = 0;
     changed = s->in_pos[0] != v->hub_x || s->in_pos[1] != v->hub_y || s->in_pos[2] != v->hub_z ||
               s->in_vel[0] != v->hub_vx || s->in_vel[1] != v->hub_vy || s->in_vel[2] != v->hub_vz;
@@ -542,8 +526,12 @@ fmi2Status model_step(ModelInstance *m, double h) {
         if (changed && set_initial_state(m) != fmi2OK) return fmi2Error;
         s->stepped = 1;
     }
-    hub_input_at(s, t, &in);
-    if (evaluate(m, &in, &e) != fmi2OK) return fmi2Error;
+    if (reuse) {
+        e = s->outputs_eval;
+    } else {
+        hub_input_at(s, t, &in);
+        if (evaluate(m, &in, &e) != fmi2OK) return fmi2Error;
+    }
 
     /* belt translation: velocity first, then displacement (semi-implicit Euler) */
     s->belt_vx += h * (e.fc_l + e.fsw_l) / v->belt_mass;
@@ -596,6 +584,7 @@ void model_outputs(ModelInstance *m) {
     if (s->outputs_fresh && s->outputs_time == m->snap.time && s->outputs_friction == v->friction_scale) return;
     hub_input_at(s, m->snap.time, &in);
     if (ensure_road(m) != fmi2OK || evaluate(m, &in, &e) != fmi2OK) return; /* reported by the step */
+    s->outputs_eval = e;
     hub_loads(&e, s->brake_torque, f, mo);
     v->hub_fx = f[0]; v->hub_fy = f[1]; v->hub_fz = f[2];
     v->hub_mx = mo[0]; v->hub_my = mo[1]; v->hub_mz = mo[2];
@@ -647,6 +636,21 @@ fmi2Status model_check_state(ModelInstance *m) {
                  "FMU state: the force-law parameters and contact stiffness derived at initialization do not match "
                  "the state's parameters");
         return fmi2Error;
+    }
+    if (s->outputs_fresh) {  /* the evaluation a step may start from: every number it uses finite */
+        const Eval *e = &s->outputs_eval;
+        const double used[] = { e->fc_l, e->fc_u, e->fsw_l, e->fsw_u, e->g_u, e->t_sw, e->t_belt, e->vx, e->vy,
+                                e->re, e->sigma_x };
+        if (glue_check_finite(m, used, sizeof used / sizeof used[0], "outputs_eval (fc_l, fc_u, fsw_l, fsw_u, g_u, "
+                              "t_sw, t_belt, vx, vy, re, sigma_x)") ||
+            glue_check_finite(m, e->vh, 3, "outputs_eval.vh") || glue_check_finite(m, e->el, 3, "outputs_eval.el") ||
+            glue_check_finite(m, e->eu, 3, "outputs_eval.eu") ||
+            glue_check_index(m, e->contact, 0, 1, "outputs_eval.contact"))
+            return fmi2Error;
+        if (!(e->sigma_x > 0.0)) {
+            glue_log(m, fmi2Error, LOG_STATUS_ERROR, "FMU state: outputs_eval.sigma_x = %g must be > 0", e->sigma_x);
+            return fmi2Error;
+        }
     }
     return fmi2OK;
 }

@@ -13,6 +13,27 @@ typedef struct {
     double residual_stiffness;  /* N/m, contact spring in series with the sidewall spring */
 } DerivedParams;
 
+/* Everything the dynamics need at one instant, from the state and the held inputs (model.c evaluate). */
+typedef struct {
+    double a[3], el[3], eu[3];    /* spin axis, wheel-plane longitudinal and up axes (world-vertical based) */
+    double ph[3], vh[3];          /* hub position, velocity */
+    double pb[3], vb[3];          /* belt centre position, velocity */
+    double w, slope, dwdx, mu_road, half_length;
+    double n[3], tl[3], tt[3];    /* road normal, road tangent in the heading, lateral */
+    double rho, rho_dot, deflection;
+    int contact;
+    double fn, fx, fy, mz;
+    double vx, vy, re, rl;
+    double slip, tan_alpha;       /* relaxed slip, tan(slip angle) */
+    double vsx;                   /* longitudinal slip velocity of the belt on the road, + braking */
+    double sigma_x;               /* relaxation length at the relaxed slip (follows the local slip stiffness) */
+    double fc_l, fc_u, fc_a;      /* contact force on the belt along e_long, e_up, spin axis */
+    double fsw_l, fsw_u;          /* sidewall force on the belt */
+    double g_u;                   /* gravity on the belt along e_up */
+    double t_sw;                  /* sidewall torque on the rim */
+    double t_belt;                /* contact + rolling resistance torque on the belt */
+} Eval;
+
 typedef struct {
     DerivedParams derived;
     /* rim: spin DOF driven by the sidewall torque and the brake friction */
@@ -39,6 +60,7 @@ typedef struct {
      * only: a get after a set of inputs before the next step need not compute them again) */
     int outputs_fresh;
     double outputs_time, outputs_friction;
+    Eval outputs_eval;      /* the evaluation behind the outputs: the next step's first sub-step starts from it */
 } ModelState;
 
 #endif
