@@ -122,7 +122,9 @@ class McapBlockWriter:
     def __init__(self, path, channels: list[tuple[str, list[tuple[str, str, str]]]], library: str = "abscosim"):
         import zstandard
         self.fh = open(path, "wb")
-        self.zstd = zstandard.ZstdCompressor(level=-5)  # fast: 1.6 us per sample row, 25 % smaller on real runs
+        # fast: on a block of abs_smooth_30kmh (all 207 outputs, 2000 rows), level -10 takes 1.8 us per row and
+        # leaves 0.70 of the size (-5: 2.7 us, 0.65; -20: 1.5 us, 0.76)
+        self.zstd = zstandard.ZstdCompressor(level=-10)
         self.pos = 0
         self.chunk_indexes: list[bytes] = []
         self.metadata_indexes: list[bytes] = []
@@ -171,11 +173,9 @@ class McapBlockWriter:
             values = [t] + list(cols)
             for start, klen, vt, first, count in ch.runs:
                 w = klen + vt.itemsize
-                dst = part[:, start:start + w * count].reshape(n, count, w)[:, :, klen:]
-                src = np.empty((n, count), dtype=vt)
-                for j in range(count):
-                    src[:, j] = values[first + j]
-                dst[...] = src.view(np.uint8).reshape(n, count, vt.itemsize)
+                # the run's values as one (unaligned) array over the record bytes, filled column by column
+                dst = part[:, start:start + w * count].reshape(n, count, w)[:, :, klen:].view(vt)[:, :, 0]
+                np.stack(values[first:first + count], axis=1, out=dst, casting="unsafe")
             offsets[ch.id] = off
             off += ch.size
             ch.seq += n

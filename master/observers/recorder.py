@@ -89,7 +89,7 @@ class Recorder:
         self.inline = inline or multiprocessing.current_process().daemon
         self.rows = 0
         self._writer = None
-        self._procs = []   # per writer process: (process, queue, semaphore of free slots)
+        self._procs = []   # per writer process: (process, queue, semaphore of free slots, event: files closed)
         if not self.inline:
             # started now, before the FMUs load: they import pyarrow meanwhile, and wait for start()
             ctx = multiprocessing.get_context("fork")
@@ -101,10 +101,10 @@ class Recorder:
             if len(self._parts) == 1:
                 self._parts = [(self.mcap_path, self.parquet_path, self.journal_path)]
             for k in range(len(self._parts)):
-                q, free = ctx.Queue(maxsize=64), ctx.Semaphore(N_SLOTS)
-                self._procs.append((ctx.Process(target=self._writer_main, args=(os.getpid(), k, q, free),
-                                                name=f"abscosim-recorder-{k}", daemon=False), q, free))
-            for proc, _, _ in self._procs:
+                q, free, closed = ctx.Queue(maxsize=64), ctx.Semaphore(N_SLOTS), ctx.Event()
+                self._procs.append((ctx.Process(target=self._writer_main, args=(os.getpid(), k, q, free, closed),
+                                                name=f"abscosim-recorder-{k}", daemon=False), q, free, closed))
+            for proc, *_ in self._procs:
                 proc.start()
 
     # -- observer interface --
@@ -113,7 +113,7 @@ class Recorder:
         if self.inline:
             self._writer = _Writer(info, self.mcap_path, self.parquet_path, self.journal_path)
             return
-        for _, q, _ in self._procs:
+        for _, q, *_ in self._procs:
             q.put(("start", info.to_json()))
         self._check_alive()
 
@@ -124,7 +124,7 @@ class Recorder:
             return
         n = len(t)
         if t.nbytes + reals.nbytes + ints.nbytes <= SLOT_BYTES:
-            for _, _, free in self._procs:  # the next slot, once every writer is done with it
+            for _, _, free, _ in self._procs:  # the next slot, once every writer is done with it
                 while not free.acquire(timeout=PUT_TIMEOUT):
                     self._check_alive()
             k, self._next_slot = self._next_slot, (self._next_slot + 1) % N_SLOTS
@@ -133,7 +133,7 @@ class Recorder:
             msg = ("slot", k, n, reals.shape[1], ints.shape[1])
         else:
             msg = ("block", t.copy(), reals.copy(), ints.copy())
-        for _, q, _ in self._procs:
+        for _, q, *_ in self._procs:
             while True:
                 try:
                     q.put(msg, timeout=PUT_TIMEOUT)
@@ -144,7 +144,7 @@ class Recorder:
         self.rows += n
 
     def _check_alive(self) -> None:
-        for proc, _, _ in self._procs:
+        for proc, *_ in self._procs:
             if not proc.is_alive():
                 code = proc.exitcode
                 self._stop_writers()
@@ -153,12 +153,12 @@ class Recorder:
 
     def _stop_writers(self) -> None:
         procs, self._procs = self._procs, []
-        for proc, q, _ in procs:
+        for proc, q, *_ in procs:
             try:  # a writer never started closes nothing and writes no files
                 q.put(("finish", "failed", "another recorder process died"), timeout=1.0)
             except queue.Full:
                 proc.terminate()
-        for proc, _, _ in procs:
+        for proc, *_ in procs:
             proc.join()
 
     def finish(self, status: str, message: str = "") -> None:
@@ -170,21 +170,26 @@ class Recorder:
         if not self._procs:
             return
         procs, self._procs = self._procs, []
-        for proc, q, _ in procs:
+        for proc, q, *_ in procs:
             try:  # a writer never started closes nothing and writes no files
                 q.put(("finish", status, message), timeout=5.0)
             except queue.Full:
                 proc.terminate()
-        for proc, _, _ in procs:
-            proc.join()
-        codes = [proc.exitcode for proc, _, _ in procs]
-        if any(codes):
+        # done when every writer has closed its files (its exit is not awaited: multiprocessing reaps it)
+        failed = []
+        for proc, _, _, closed in procs:
+            while not closed.wait(0.05):
+                if not proc.is_alive():
+                    proc.join()
+                    failed.append(proc.exitcode)
+                    break
+        if failed:
             raise RecorderError(f"the recorder failed writing {self.mcap_path} / {self.parquet_path} "
-                                f"(exit codes {codes})")
+                                f"(exit codes {failed})")
         self.journal_path.unlink(missing_ok=True)  # both files are whole: the journal is not needed
 
     # ---- a writer process ----
-    def _writer_main(self, parent: int, part: int, q, free) -> None:
+    def _writer_main(self, parent: int, part: int, q, free, closed) -> None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # the master decides when to stop
         signal.signal(signal.SIGTERM, _parent_gone)
         _die_with_parent()
@@ -194,7 +199,7 @@ class Recorder:
             pass
         import pyarrow.parquet  # noqa: F401  (imported while the master loads the FMUs)
         import zstandard  # noqa: F401
-        w = None
+        w, told = None, False
         status, message = "failed", "the master process ended without closing the recording"
         try:
             while os.getppid() == parent and not _WRITER["stop"]:
@@ -214,12 +219,15 @@ class Recorder:
                     w.write(*msg[1:])
                 else:
                     status, message = msg[1], msg[2]
+                    told = True
                     break
         except _ParentGone:
             pass  # killed master: keep what arrived (a half-sent block is lost)
         finally:
             if w is not None:
                 w.close(status, message)
+            if told:  # closed when told to: not after an error (the process then exits non-zero)
+                closed.set()
 
 
 def _slot_arrays(slots: mmap.mmap, k: int, n: int, nr: int, ni: int):
