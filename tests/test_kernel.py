@@ -248,3 +248,14 @@ def test_signal_eval_many_equals_eval():
         ref = np.array([s.eval(float(x)) for x in t])
         np.testing.assert_array_equal(v, ref[:, 0], err_msg=spec["kind"])
         np.testing.assert_array_equal(r, ref[:, 1], err_msg=spec["kind"])
+
+
+def test_sampled_is_a_sample_among_the_steps_an_output_is_the_latest():
+    """A task's outputs that no other instance reads are fetched only when a sample falls at one of
+    n + 1 .. n + k (kernel.c has the same formula; the bit-identical runs above exercise both)."""
+    from master.execution.execution import sampled
+    for rec_k in (1, 2, 4, 7):
+        for k in (1, 2, 4, 8):
+            for n in range(-20, 40):
+                brute = any(m >= 0 and m % rec_k == 0 for m in range(n + 1, n + k + 1))
+                assert sampled(n, k, rec_k) == brute, (n, k, rec_k)

@@ -43,13 +43,21 @@ class Task:
     gathers: list = field(default_factory=list)  # (src index array, dst buffer, is_real)
     signals: list = field(default_factory=list)  # (slot, eval) of the signals this task reads
     step: object = None
-    get_outputs: list = field(default_factory=list)
+    get_outputs: list = field(default_factory=list)   # the outputs another instance reads: after every step
+    get_recorded: list = field(default_factory=list)  # the others: only after a step whose values are sampled
     # the same plan as plain arrays, for the compiled loop
     inputs: dict = field(default_factory=dict)   # access type -> (vrs, source slots)
-    outputs: dict = field(default_factory=dict)  # access type -> (vrs, first slot)
+    outputs: dict = field(default_factory=dict)  # access type -> (vrs, first slot, how many are read by others)
     real_vars: list = field(default_factory=list)  # Real inputs in the order of their staging buffer
     real_buf: object = None                      # that buffer
     coupled: bool = False                        # the coupling plan acts before or after its step
+
+
+def sampled(n: int, k: int, rec_k: int) -> bool:
+    """Whether a sample (every rec_k base steps from step 0) falls while the outputs of a step taken at
+    base step n over k base steps are the latest: at one of n + 1 .. n + k (as kernel.c's sampled)."""
+    lo, hi = max(n + 1, 0), n + k
+    return hi >= lo and hi // rec_k * rec_k >= lo
 
 
 class Execution:
@@ -119,7 +127,7 @@ class Execution:
                     value = buf[slots[(c.src.name, c.src.var)]]
                     inst.set(c.dst.var, float(value) if c.type == "Real" else int(value))
             inst.exit_init()
-            for g in self.tasks[name].get_outputs:
+            for g in self.tasks[name].get_outputs + self.tasks[name].get_recorded:
                 g()
             ready.add(name)
         # propagate initial outputs through the chain once, in order, before the first step
@@ -128,7 +136,7 @@ class Execution:
             self._gather(t)
             for s in t.set_inputs:
                 s()
-            for g in t.get_outputs:
+            for g in t.get_outputs + t.get_recorded:
                 g()
         self.coupling.start(self.yr)
 
@@ -137,19 +145,21 @@ class Execution:
         base = cfg.base_step
         real_slot: dict[tuple[str, str], int] = {}
         int_slot: dict[tuple[str, str], int] = {}
-        layout = []  # (instance, type, variables, first slot)
+        layout = []  # (instance, type, variables, first slot, how many of them others read)
         nr = ni = 0
+        read = {(c.src.name, c.src.var) for c in cfg.connections if c.src.kind != "signal"}
         for name in self.order:
             info = cfg.instances[name].info
             outs = [v for v in info.variables.values() if v.causality == "output"]
             for typ in ("Real", "Integer", "Boolean"):
-                vs = [v for v in outs if v.access_type == typ]
+                # the outputs other instances read first: the others are only fetched to be sampled
+                vs = sorted((v for v in outs if v.access_type == typ), key=lambda v: (name, v.name) not in read)
                 if not vs:
                     continue
                 start = nr if typ == "Real" else ni
                 for i, v in enumerate(vs):
                     (real_slot if typ == "Real" else int_slot)[(name, v.name)] = start + i
-                layout.append((name, typ, vs, start))
+                layout.append((name, typ, vs, start, sum((name, v.name) in read for v in vs)))
                 if typ == "Real":
                     nr += len(vs)
                 else:
@@ -179,11 +189,15 @@ class Execution:
         self.tasks: dict[str, Task] = {}
         for i, name in enumerate(self.order):
             self.tasks[name] = Task(name, ks[name], i)
-        for name, typ, vs, start in layout:
+        for name, typ, vs, start, n_read in layout:
             buf = (self.yr if typ == "Real" else self.yi)[start:start + len(vs)]
             vrs = [v.vr for v in vs]
-            self.tasks[name].get_outputs.append(self.instances[name].bind_get(typ, vrs, buf))
-            self.tasks[name].outputs[typ] = (np.array(vrs, dtype=np.uint32), start)
+            task, inst = self.tasks[name], self.instances[name]
+            if n_read:
+                task.get_outputs.append(inst.bind_get(typ, vrs[:n_read], buf[:n_read]))
+            if n_read < len(vrs):
+                task.get_recorded.append(inst.bind_get(typ, vrs[n_read:], buf[n_read:]))
+            task.outputs[typ] = (np.array(vrs, dtype=np.uint32), start, n_read)
         for name in self.order:
             inst, task = self.instances[name], self.tasks[name]
             info = cfg.instances[name].info
@@ -417,6 +431,9 @@ class Execution:
                         task.step(t, task.k * h)
                         for g in task.get_outputs:
                             g()
+                        if task.get_recorded and sampled(n, task.k, rec_k):
+                            for g in task.get_recorded:
+                                g()
                         if profile:
                             fmu_time += clock() - c0
                         if task.coupled:
@@ -437,6 +454,9 @@ class Execution:
                         task.step(t, task.k * h)
                         for g in task.get_outputs:
                             g()
+                        if task.get_recorded and sampled(n, task.k, rec_k):
+                            for g in task.get_recorded:
+                                g()
                         if profile:
                             fmu_time += clock() - c0
                         if task.coupled:

@@ -56,6 +56,8 @@ typedef struct {
     const long *push;
     long n_port_a, n_port_b;         /* ports where it is the force side / the velocity side */
     const long *port_a, *port_b;
+    long n_out_read[N_TYPES];        /* the first outputs, which other tasks read: fetched after every step
+                                        (the rest only after a step whose values are sampled) */
 } KTask;
 
 /* The coupling's arrays (master/execution/coupling.py holds the same, the Python loop uses them). */
@@ -290,21 +292,29 @@ static int set_inputs(const KTask *t, int *type) {
     return 0;
 }
 
-static int get_outputs(const KPlan *p, const KTask *t, int *type) {
+/* Whether a sample (every rec_k base steps from step 0) falls while the outputs of a step taken at base
+ * step n over k base steps are the latest: at one of n + 1 .. n + k (execution.py's sampled). */
+static int sampled(long n, long k, long rec_k) {
+    const long lo = n + 1 > 0 ? n + 1 : 0, hi = n + k;
+    return hi >= lo && hi / rec_k * rec_k >= lo;  /* hi >= 0: the division rounds down */
+}
+
+/* The task's outputs after its step: those other tasks read, and all of them when they will be sampled. */
+static int get_outputs(const KPlan *p, const KTask *t, int all, int *type) {
+    const long nr = all ? t->n_out[T_REAL] : t->n_out_read[T_REAL];
+    const long ni = all ? t->n_out[T_INT] : t->n_out_read[T_INT];
+    const long nb = all ? t->n_out[T_BOOL] : t->n_out_read[T_BOOL];
     int s;
-    if (t->n_out[T_REAL]) {
-        s = ((GetRealF)t->get[T_REAL])(t->component, t->out_vr[T_REAL], (size_t)t->n_out[T_REAL],
-                                       p->yr + t->out_start[T_REAL]);
+    if (nr) {
+        s = ((GetRealF)t->get[T_REAL])(t->component, t->out_vr[T_REAL], (size_t)nr, p->yr + t->out_start[T_REAL]);
         if (s > 1) { *type = T_REAL; return s; }
     }
-    if (t->n_out[T_INT]) {
-        s = ((GetIntF)t->get[T_INT])(t->component, t->out_vr[T_INT], (size_t)t->n_out[T_INT],
-                                     p->yi + t->out_start[T_INT]);
+    if (ni) {
+        s = ((GetIntF)t->get[T_INT])(t->component, t->out_vr[T_INT], (size_t)ni, p->yi + t->out_start[T_INT]);
         if (s > 1) { *type = T_INT; return s; }
     }
-    if (t->n_out[T_BOOL]) {
-        s = ((GetIntF)t->get[T_BOOL])(t->component, t->out_vr[T_BOOL], (size_t)t->n_out[T_BOOL],
-                                      p->yi + t->out_start[T_BOOL]);
+    if (nb) {
+        s = ((GetIntF)t->get[T_BOOL])(t->component, t->out_vr[T_BOOL], (size_t)nb, p->yi + t->out_start[T_BOOL]);
         if (s > 1) { *type = T_BOOL; return s; }
     }
     return 0;
@@ -320,7 +330,7 @@ static int fail(KResult *r, long n, long task, int call, int type, int status) {
 static int step_task(KPlan *p, KTask *tk, long idx, long n, double t, double c0, KResult *r) {
     int type = 0, s;
     if ((s = tk->do_step(tk->component, t, (double)tk->k * p->h, 1)) > 1) return fail(r, n, idx, C_STEP, 0, s);
-    if ((s = get_outputs(p, tk, &type)) > 1) return fail(r, n, idx, C_GET, type, s);
+    if ((s = get_outputs(p, tk, sampled(n, tk->k, p->rec_k), &type)) > 1) return fail(r, n, idx, C_GET, type, s);
     if (p->profile) {
         const double dt = now_s() - c0;
         p->fmu_seconds += dt;

@@ -43,7 +43,8 @@ class KTask(ctypes.Structure):
                 ("n_sig", ctypes.c_long), ("sig_slot", c_long_p), ("sig_table", c_long_p),
                 ("seconds", ctypes.c_double),
                 ("n_cin", ctypes.c_long), ("cin", c_long_p), ("n_push", ctypes.c_long), ("push", c_long_p),
-                ("n_port_a", ctypes.c_long), ("n_port_b", ctypes.c_long), ("port_a", c_long_p), ("port_b", c_long_p)]
+                ("n_port_a", ctypes.c_long), ("n_port_b", ctypes.c_long), ("port_a", c_long_p), ("port_b", c_long_p),
+                ("n_out_read", ctypes.c_long * 3)]
 
 
 class KCoupling(ctypes.Structure):
@@ -138,9 +139,9 @@ class CompiledLoop:
                     kt.in_src[j] = _ptr(src, ctypes.c_long)
                     kt.in_buf[j] = buf.ctypes.data
                 if typ in t.outputs:
-                    vrs, start = t.outputs[typ]
+                    vrs, start, n_read = t.outputs[typ]
                     self.keep.append(vrs)
-                    kt.n_out[j] = len(vrs)
+                    kt.n_out[j], kt.n_out_read[j] = len(vrs), n_read
                     kt.out_vr[j] = _ptr(vrs, ctypes.c_uint)
                     kt.out_start[j] = start
             sig_slots, sig_tabs = [], []
