@@ -78,7 +78,7 @@ def test_damper_rig_report_has_its_figure(tmp_path):
 
 def test_killed_run_leaves_readable_files(tmp_path):
     """Even a master killed with SIGKILL leaves closed MCAP and Parquet files: the writer
-    process notices its parent is gone and closes them with what it received."""
+    processes notice their parent is gone and close them with what they received."""
     import os
     import signal
     import time

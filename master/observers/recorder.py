@@ -35,21 +35,21 @@ from .base import RunInfo
 
 MCAP_NAME, PARQUET_NAME, JOURNAL_NAME = "result.mcap", "result.parquet", "result.journal"
 PUT_TIMEOUT = 1.0   # s: a writer that takes no block for this long is checked for life
-# Blocks reach the writer through shared memory: N_SLOTS slots of SLOT_BYTES (pages are only used when
-# touched), reused in turn as the writer frees them; a larger block goes through the pipe.
+# Blocks reach the writers through shared memory: N_SLOTS slots of SLOT_BYTES (pages are only used when
+# touched), reused in turn once both writers are done with them; a larger block goes through the pipe.
 N_SLOTS, SLOT_BYTES = 3, 32 << 20
 WRITER_NICE = 10   # the writers' scheduling priority below the master's
 
 
 class RecorderError(OSError):
-    """The writer process died or failed; the files hold what it wrote before."""
+    """A writer process died or failed; the files hold what was written before."""
 
 
 class _ParentGone(Exception):
     pass
 
 
-_WRITER = {"waiting": False, "stop": False}  # state of the writer process (set in the child only)
+_WRITER = {"waiting": False, "stop": False}  # state of a writer process (set in the child only)
 
 
 def _parent_gone(signum, frame):
@@ -240,7 +240,7 @@ def _slot_arrays(slots: mmap.mmap, k: int, n: int, nr: int, ni: int):
 
 
 class _Writer:
-    """Encodes blocks into the two files (runs in the writer process)."""
+    """Encodes blocks into its files (in a writer process, or in the master when inline)."""
 
     def __init__(self, info: RunInfo, mcap_path: Path | None, parquet_path: Path | None,
                  journal_path: Path | None = None):

@@ -508,9 +508,11 @@ fmi2Status model_step(ModelInstance *m, double h) {
     HubInput in;
     Eval e;
     int changed, reuse;
-    /* the first sub-step starts from the evaluation the outputs made at this time for this state (with the
-     * hub extrapolated from the last communication point), if nothing but the inputs changed since */
-    reuse = s->stepped && s->outputs_fresh && s->outputs_time == t && s->outputs_friction == v->friction_scale;
+    /* the first sub-step starts from the evaluation the outputs made for this state at the end of the last
+     * step (with the hub extrapolated from the last communication point), if nothing but the inputs changed
+     * since.  Not keyed on the time's last bit: the glue accepts a communication point within its tolerance
+     * of the end of the last step, and importers add up time differently (ecos and this master agree). */
+    reuse = s->stepped && s->outputs_fresh && s->outputs_friction == v->friction_scale;
     s->outputs_fresh = 0;
     changed = s->in_pos[0] != v->hub_x || s->in_pos[1] != v->hub_y || s->in_pos[2] != v->hub_z ||
               s->in_vel[0] != v->hub_vx || s->in_vel[1] != v->hub_vy || s->in_vel[2] != v->hub_vz;
