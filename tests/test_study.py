@@ -184,3 +184,21 @@ def test_ramp_calibration_tables_the_larger_wheel_against_the_thesis(tmp_path):
     assert "| **thesis** | | | 7 | 3-5 | 1 | 0.3 | 0.3 |" in text and "## 20 km/h" in text
     rampcal.plot(tables, tmp_path / "c.png")
     assert (tmp_path / "c.png").stat().st_size > 10000
+
+
+def test_a_rebuilt_fmu_is_not_resumed_from_its_old_results(tmp_path, oscillator_fmu):
+    """The resume hash covers the FMU files: the same study with a changed FMU (here the same archive
+    with one more file) plans runs with new hashes, and with the same FMU the same hashes."""
+    import shutil
+    import zipfile
+    from master.study.runner import plan
+    fmu = tmp_path / "osc.fmu"
+    shutil.copy(oscillator_fmu, fmu)
+    osc_scenario(tmp_path, fmu)
+    study = write(tmp_path, 'scenario = "osc.toml"\n[[grid]]\n"osc.stiffness" = [100.0, 200.0]', "s.toml")
+    first = [r.hash for r in plan(read_study(study))]
+    assert [r.hash for r in plan(read_study(study))] == first
+    with zipfile.ZipFile(fmu, "a") as z:
+        z.writestr("documentation/rebuilt.txt", "a rebuilt FMU")
+    rebuilt = [r.hash for r in plan(read_study(study))]
+    assert len(set(rebuilt)) == 2 and not set(rebuilt) & set(first)

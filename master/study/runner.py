@@ -1,12 +1,12 @@
 """Run a study on Dask distributed: a LocalCluster of worker processes, or an existing cluster.
 
 The study folder holds ``study.toml`` (the study as given), ``runs.json`` (every run: index,
-varied values, overrides, the hash of its resolved scenario), ``results.jsonl`` (one line per
+varied values, overrides, the hash of its resolved scenario and its FMUs), ``results.jsonl`` (one line per
 finished run, appended as they finish: what a resumed study reads) and ``results.parquet`` (one
 row per run: index, varied values, seeds, status, error, wall time, metrics), rewritten as runs
 finish, so Ctrl-C leaves a valid table of what finished.  Runs go one per task; a failed run is
 tried once more, then kept as failed.  Rerunning the same study skips the runs already completed
-(same resolved scenario, same hash).
+(same resolved scenario and the same FMU files, same hash).
 """
 from __future__ import annotations
 
@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import ScenarioError, UserError
+from ..runner import sha256
 from ..system.loader import load
 from ..system.resolved import resolved_toml
 from .spec import Study, expand
@@ -60,6 +61,7 @@ def plan(st: Study) -> list[PlannedRun]:
         raise
     runs = expand(st, [t.name for t in base.tracks])
     out = []
+    fmu_digest: dict = {}  # FMU path -> SHA-256, read once per study
     for r in runs:
         try:
             cfg = load(st.scenario, r.overrides)
@@ -70,7 +72,10 @@ def plan(st: Study) -> list[PlannedRun]:
                                     f"{e.key} = {value!r} (run {r.index}): {e.problem}", e.expected) from None
             raise
         text = resolved_toml(cfg)
-        out.append(PlannedRun(r.index, r.values, r.overrides, text, hashlib.sha256(text.encode()).hexdigest()))
+        # the FMUs' contents too: a study rerun after an FMU was rebuilt runs again, it is not resumed
+        fmus = "".join(f"\n{n} {fmu_digest.setdefault(i.fmu, sha256(i.fmu))}" for n, i in sorted(cfg.instances.items()))
+        out.append(PlannedRun(r.index, r.values, r.overrides, text,
+                              hashlib.sha256((text + fmus).encode()).hexdigest()))
     return out
 
 
