@@ -25,8 +25,10 @@ from __future__ import annotations
 import mmap
 import multiprocessing
 import os
+import pickle
 import queue
 import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -95,6 +97,9 @@ class Recorder:
             ctx = multiprocessing.get_context("fork")
             self._slots = mmap.mmap(-1, N_SLOTS * SLOT_BYTES)  # anonymous and shared with the forked writers
             self._next_slot = 0
+            # blocks handed to every writer so far: a writer writes a block only once it is counted here, so
+            # a master killed between two hand-overs leaves both files with the same blocks
+            self._committed, self._blocks = ctx.RawValue("q", 0), 0
             # the files each writer writes (mcap, parquet, journal): the journal beside the Parquet file
             self._parts = [p for p in ((self.mcap_path, None, None), (None, self.parquet_path, self.journal_path))
                            if p[0] or p[1]]
@@ -140,6 +145,8 @@ class Recorder:
                     break
                 except queue.Full:
                     self._check_alive()
+        self._blocks += 1
+        self._committed.value = self._blocks
         self._check_alive()
         self.rows += n
 
@@ -199,30 +206,47 @@ class Recorder:
             pass
         import pyarrow.parquet  # noqa: F401  (imported while the master loads the FMUs)
         import zstandard  # noqa: F401
-        w, told = None, False
+        w, told, blocks = None, False, 0
         status, message = "failed", "the master process ended without closing the recording"
+
+        def gone() -> bool:
+            return os.getppid() != parent or _WRITER["stop"]
+
         try:
-            while os.getppid() == parent and not _WRITER["stop"]:
+            while True:
+                # once the master is gone, the blocks still queued are written, then the files closed
                 try:
-                    _WRITER["waiting"] = True
-                    msg = q.get(timeout=1.0)
+                    _WRITER["waiting"] = not gone()
+                    msg = q.get(timeout=0.05 if gone() else 1.0)
                 except queue.Empty:
+                    if gone():
+                        break
                     continue
+                except _ParentGone:
+                    continue
+                except (EOFError, OSError, ValueError, pickle.UnpicklingError):
+                    break  # the torn last message of a killed master
                 finally:
                     _WRITER["waiting"] = False
                 if msg[0] == "start":
                     w = _Writer(RunInfo.from_json(msg[1]), *self._parts[part])
-                elif msg[0] == "slot":
-                    w.write(*_slot_arrays(self._slots, *msg[1:]))  # its files get the whole block
-                    free.release()
-                elif msg[0] == "block":
-                    w.write(*msg[1:])
+                elif msg[0] in ("slot", "block"):
+                    while self._committed.value <= blocks:  # not yet handed to every writer
+                        if gone():
+                            raise _ParentGone
+                        time.sleep(0.0002)
+                    if msg[0] == "slot":
+                        w.write(*_slot_arrays(self._slots, *msg[1:]))  # its files get the whole block
+                        free.release()
+                    else:
+                        w.write(*msg[1:])
+                    blocks += 1
                 else:
                     status, message = msg[1], msg[2]
                     told = True
                     break
         except _ParentGone:
-            pass  # killed master: keep what arrived (a half-sent block is lost)
+            pass  # killed master: the block it had not handed to every writer is left out of both files
         finally:
             if w is not None:
                 w.close(status, message)
