@@ -25,7 +25,10 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 import fmugen  # noqa: E402
 
-CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-fvisibility=hidden", "-fPIC", "-shared"]
+# -O3 and no errno from libm (no code here reads errno: sqrt becomes one instruction); neither lets the
+# compiler reassociate or contract floating-point operations, so results do not change with them
+CFLAGS = ["-std=c99", "-O3", "-fno-math-errno", "-Wall", "-Wextra", "-Werror", "-fvisibility=hidden", "-fPIC",
+          "-shared"]
 # float-cast-overflow is not part of -fsanitize=undefined in GCC, but a double too large for
 # its integer type (1e304 -> long) is undefined behaviour all the same
 SANITIZE_FLAGS = ["-O1", "-g", "-fno-omit-frame-pointer", "-fsanitize=address,undefined,float-cast-overflow",
@@ -72,7 +75,7 @@ def compile_binary(root: Path, table: fmugen.Table, sanitize: bool = False) -> N
     out.mkdir(parents=True, exist_ok=True)
     sources = root / "sources"
     c_files = [str(sources / f) for f in ["fmu_glue.c", "model_vars.c"] + table.sources + table.shared_sources]
-    flags = [f for f in CFLAGS if f != "-O2"] + SANITIZE_FLAGS if sanitize else CFLAGS
+    flags = [f for f in CFLAGS if not f.startswith("-O")] + SANITIZE_FLAGS if sanitize else CFLAGS
     cmd = ["cc", *flags, f"-I{sources}", f"-I{fmi_include_dir()}", *c_files, "-o",
            str(out / f"{table.name}.so"), "-lm"]
     subprocess.run(cmd, check=True)

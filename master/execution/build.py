@@ -9,8 +9,9 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 SOURCE = HERE / "kernel.c"
 LIBRARY = HERE / "_kernel.so"
-CFLAGS = ["-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror", "-fvisibility=hidden",
-          "-ffp-contract=off", "-D_POSIX_C_SOURCE=199309L"]
+# as the FMUs (models_src/build_fmu.py): -O3 and no errno from libm, no reassociation or contraction
+CFLAGS = ["-std=c99", "-O3", "-fno-math-errno", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror",
+          "-fvisibility=hidden", "-ffp-contract=off", "-D_POSIX_C_SOURCE=199309L"]
 
 
 def build(target: Path = LIBRARY, cc: str | None = None) -> Path:

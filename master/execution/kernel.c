@@ -138,9 +138,6 @@ static double now_s(void) {
 /* Whether all n values are finite, from their exponent bits: adding one unit of the exponent to them
  * carries into the sign bit only when they are all ones (an infinity or a NaN).  Integer operations
  * without a branch per value. */
-#if defined(__GNUC__) && !defined(__clang__)
-__attribute__((optimize("tree-vectorize")))  /* GCC's -O2 leaves this loop scalar */
-#endif
 static int all_finite(const double *x, long n) {
     const uint64_t exp_mask = 0x7ff0000000000000ULL, exp_unit = 0x0010000000000000ULL;
     uint64_t bad = 0;
