@@ -29,6 +29,19 @@ def build_test_model(tmp_path_factory, name: str) -> Path:
     return out / f"{name}.fmu"
 
 
+def tyre_unit(tmp_path_factory, source: str) -> Path:
+    """models_src/tyre/<source> alone as a shared library, built with the FMUs' compiler flags but
+    its symbols exported (TYRE_API empty, no -fvisibility=hidden): for ctypes."""
+    if str(ROOT / "models_src") not in sys.path:
+        sys.path.insert(0, str(ROOT / "models_src"))
+    import build_fmu
+    so = tmp_path_factory.mktemp(Path(source).stem) / f"{Path(source).stem}.so"
+    flags = [f for f in build_fmu.CFLAGS if f != "-fvisibility=hidden"]
+    subprocess.run(["cc", *flags, "-DTYRE_API=", str(ROOT / "models_src" / "tyre" / source), "-o", str(so), "-lm"],
+                   check=True)
+    return so
+
+
 @pytest.fixture(scope="session")
 def oscillator_fmu(tmp_path_factory) -> Path:
     """tests/models/oscillator: a mass-spring-damper driven by a force."""

@@ -11,17 +11,16 @@ from __future__ import annotations
 
 import ctypes
 import math
-import subprocess
 
 import numpy as np
 import pytest
 
+from conftest import tyre_unit
 from master.paths import fmu_dir
 from master.execution.fmi import FMU
 
 FMU_DIR = fmu_dir()
 
-SRC = FMU_DIR.parent / "models_src" / "tyre"
 FIELDS = ["pcx1", "pdx1", "pdx2", "pex1", "pex2", "pex3", "pkx1", "pkx2", "pkx3",
           "pcy1", "pdy1", "pdy2", "pey1", "pey2", "pky1", "pky2",
           "rbx1", "rbx2", "rcx1", "rby1", "rby2", "rcy1", "qbz1", "qcz1", "qdz1"]
@@ -46,11 +45,8 @@ BURCKHARDT = {1: (1.2801, 23.99, 0.52), 2: (0.857, 33.822, 0.347), 3: (1.1973, 2
 
 @pytest.fixture(scope="module")
 def lib(tmp_path_factory):
-    """force_law.c alone as a shared library, its symbols exported (TYRE_API empty)."""
-    so = tmp_path_factory.mktemp("force_law") / "force_law.so"
-    subprocess.run(["cc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-fPIC", "-shared", "-DTYRE_API=",
-                    str(SRC / "force_law.c"), "-o", str(so), "-lm"], check=True)
-    lib = ctypes.CDLL(str(so))
+    """force_law.c alone as a shared library, its symbols exported."""
+    lib = ctypes.CDLL(str(tyre_unit(tmp_path_factory, "force_law.c")))
     d, pd = ctypes.c_double, ctypes.POINTER(ctypes.c_double)
     lib.force_law.argtypes = [ctypes.POINTER(ForceLawParams), d, d, d, d, d, ctypes.POINTER(ForceLawOutput)]
     lib.force_law.restype = None

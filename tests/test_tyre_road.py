@@ -8,26 +8,19 @@ several kinds; malformed files against the format the FMU documents.
 from __future__ import annotations
 
 import ctypes
-import subprocess
 
 import numpy as np
 import pytest
 
-from master.paths import fmu_dir
+from conftest import tyre_unit
 
-FMU_DIR = fmu_dir()
-
-SRC = FMU_DIR.parent / "models_src" / "tyre"
 D, PD = ctypes.c_double, ctypes.POINTER(ctypes.c_double)
 
 
 @pytest.fixture(scope="module")
 def lib(tmp_path_factory):
-    """road.c alone as a shared library, its symbols exported (TYRE_API empty)."""
-    so = tmp_path_factory.mktemp("road") / "road.so"
-    subprocess.run(["cc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-fPIC", "-shared", "-DTYRE_API=",
-                    str(SRC / "road.c"), "-o", str(so), "-lm"], check=True)
-    lib = ctypes.CDLL(str(so))
+    """road.c alone as a shared library, its symbols exported."""
+    lib = ctypes.CDLL(str(tyre_unit(tmp_path_factory, "road.c")))
     lib.road_load.argtypes = [ctypes.c_char_p, ctypes.POINTER(ctypes.c_void_p), ctypes.c_char_p, ctypes.c_size_t]
     lib.road_load.restype = ctypes.c_int
     lib.road_free.argtypes = [ctypes.c_void_p]

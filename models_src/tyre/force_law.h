@@ -7,13 +7,7 @@
 
 #include <stddef.h>
 
-#ifndef TYRE_API
-#if defined(__GNUC__)
-#define TYRE_API __attribute__((visibility("hidden")))
-#else
-#define TYRE_API
-#endif
-#endif
+#include "tyre_api.h"
 
 /* Parameters; names as in the TIR file (PCX1 -> pcx1) and the variable table. */
 typedef struct {

@@ -6,15 +6,7 @@
 
 #include <stddef.h>
 
-/* Symbols stay inside the FMU's shared library even in a foreign build without
- * -fvisibility=hidden; the standalone test build defines TYRE_API empty to export them. */
-#ifndef TYRE_API
-#if defined(__GNUC__)
-#define TYRE_API __attribute__((visibility("hidden")))
-#else
-#define TYRE_API
-#endif
-#endif
+#include "tyre_api.h"
 
 typedef struct Road Road;
 
