@@ -235,6 +235,7 @@ def test_activation_modes_and_table4_voltages():
     ({"min_pulse_time": 0.03}, "min_pulse_time = 0.03"),
     ({"slip_target_min": 0.3, "slip_target_max": 0.2}, "slip_target_min = 0.3"),
     ({"filter_beta": 0.0}, "filter_beta = 0"),
+    ({"decel_initial": 20.0}, "decel_initial = 20 m/s2: must be in [0, decel_max = 9.80665 m/s2]"),
     ({"integral_time": -1.0}, "integral_time"),
 ])
 def test_bad_parameters_are_refused_with_a_message(fmu, params, fragment):

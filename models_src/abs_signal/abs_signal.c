@@ -1,9 +1,24 @@
 /* Wheel-speed signal processing of the ABS controllers (bosch_ecu, slip_pid_ecu,
  * sliding_mode_ecu): equations 5, 18, 1 and 7 (see abs_signal.h). */
 #include <math.h>
+#include <stdio.h>
 #include "abs_signal.h"
 
 #define ABS_PI 3.14159265358979323846
+
+int abs_config_error(const AbsSignalConfig *sc, const AbsSpeedConfig *pc, char *msg, size_t n) {
+    if (!(sc->filter_beta > 0.0)) {
+        snprintf(msg, n, "parameter filter_beta = %g: must be in (0, 1] (0 would freeze the filtered speed)",
+                 sc->filter_beta);
+        return 1;
+    }
+    if (pc->decel_initial > pc->decel_max) {
+        snprintf(msg, n, "parameter decel_initial = %g m/s2: must be in [0, decel_max = %g m/s2]", pc->decel_initial,
+                 pc->decel_max);
+        return 1;
+    }
+    return 0;
+}
 
 void abs_wheel_signal(AbsWheelSignal *w, const AbsSignalConfig *c, double volts, long long k) {
     const int n = c->accel_window;

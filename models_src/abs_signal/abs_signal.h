@@ -8,6 +8,8 @@
 
 /* only the fmi2 functions leave the shared library, also in a foreign build (as in fmu_glue.h,
  * no pop: whatever includes this is internal too) */
+#include <stddef.h>
+
 #pragma GCC visibility push(hidden)
 
 /* largest averaging-differentiator window N (the accel_window max of the variable tables) */
@@ -45,6 +47,18 @@ typedef struct {
     int peak_seeking;                  /* 1: tracking a maximum, 0: tracking a minimum */
     double peak_speed, peak_time, valley_speed;
 } AbsSpeedEstimator;
+
+/* The configurations from a controller's ModelData v (every controller's variables table
+ * names these parameters alike). */
+#define ABS_SIGNAL_CONFIG(v)                                                                            \
+    ((AbsSignalConfig){ (v)->sample_time, (v)->effective_radius, (v)->ws_voltage_full_scale,           \
+                        (v)->ws_frequency_full_scale, (v)->exciter_teeth, (v)->filter_beta, (v)->accel_window })
+#define ABS_SPEED_CONFIG(v) \
+    ((AbsSpeedConfig){ (v)->sample_time, (v)->decel_initial, (v)->decel_max, (v)->peak_hysteresis })
+
+/* The configuration checks both controller families share (filter_beta, decel_initial):
+ * 0 when valid, else 1 with the message (parameter, value, what was expected) in msg. */
+int abs_config_error(const AbsSignalConfig *sc, const AbsSpeedConfig *pc, char *msg, size_t n);
 
 /* Sample k of one wheel: voltage -> speed, equation 5, equation 18 (over the samples so far
  * while fewer than N exist; 0 at k = 0). */

@@ -32,9 +32,11 @@ static Thresholds thresholds(const ModelData *v) {
 
 fmi2Status model_validate(ModelInstance *m) {
     const ModelData *v = &m->snap.v;
-    if (!(v->filter_beta > 0.0)) {
-        glue_log(m, fmi2Error, LOG_STATUS_ERROR,
-                 "parameter filter_beta = %g: must be in (0, 1] (0 would freeze the filtered speed)", v->filter_beta);
+    const AbsSignalConfig sc = ABS_SIGNAL_CONFIG(v);
+    const AbsSpeedConfig pc = ABS_SPEED_CONFIG(v);
+    char msg[160];
+    if (abs_config_error(&sc, &pc, msg, sizeof msg)) {
+        glue_log(m, fmi2Error, LOG_STATUS_ERROR, "%s", msg);
         return fmi2Error;
     }
     if (v->threshold_set == 0) {
@@ -62,11 +64,6 @@ fmi2Status model_validate(ModelInstance *m) {
         glue_log(m, fmi2Error, LOG_STATUS_ERROR,
                  "parameter pulse_build_time = %g s: must be >= sample_time = %g s (at least one sample of build)",
                  v->pulse_build_time, v->sample_time);
-        return fmi2Error;
-    }
-    if (v->decel_initial > v->decel_max) {
-        glue_log(m, fmi2Error, LOG_STATUS_ERROR, "parameter decel_initial = %g m/s2: must be in [0, decel_max = %g m/s2]",
-                 v->decel_initial, v->decel_max);
         return fmi2Error;
     }
     return fmi2OK;
@@ -115,16 +112,6 @@ fmi2Status model_initialize(ModelInstance *m) {
 double model_max_step(const ModelInstance *m) {
     (void)m;
     return 0.0; /* the ECU keeps its own sample clock: one call per communication step */
-}
-
-/* The parameters in the form the shared signal processing takes them. */
-static AbsSignalConfig signal_config(const ModelData *v) {
-    return (AbsSignalConfig){ v->sample_time, v->effective_radius, v->ws_voltage_full_scale,
-                              v->ws_frequency_full_scale, v->exciter_teeth, v->filter_beta, v->accel_window };
-}
-
-static AbsSpeedConfig speed_config(const ModelData *v) {
-    return (AbsSpeedConfig){ v->sample_time, v->decel_initial, v->decel_max, v->peak_hysteresis };
 }
 
 static void enter_phase(ModelInstance *m, WheelState *w, int side, int phase, long long k, double tk) {
@@ -238,8 +225,8 @@ static void take_sample(ModelInstance *m, long long k, double tk) {
     const double volts[2] = { v->ws_voltage_l, v->ws_voltage_r };
     const double pressure[2] = { v->p_measured_l, v->p_measured_r };
     const Thresholds th = thresholds(v);
-    const AbsSignalConfig sc = signal_config(v);
-    const AbsSpeedConfig ec = speed_config(v);
+    const AbsSignalConfig sc = ABS_SIGNAL_CONFIG(v);
+    const AbsSpeedConfig ec = ABS_SPEED_CONFIG(v);
     double v_wheel[2];
     int i, dumping = 0;
     for (i = 0; i < 2; ++i) {

@@ -8,14 +8,11 @@
 
 fmi2Status model_validate(ModelInstance *m) {
     const ModelData *v = &m->snap.v;
-    if (!(v->filter_beta > 0.0)) {
-        glue_log(m, fmi2Error, LOG_STATUS_ERROR,
-                 "parameter filter_beta = %g: must be in (0, 1] (0 would freeze the filtered speed)", v->filter_beta);
-        return fmi2Error;
-    }
-    if (v->decel_initial > v->decel_max) {
-        glue_log(m, fmi2Error, LOG_STATUS_ERROR, "parameter decel_initial = %g m/s2: must be in [0, decel_max = %g m/s2]",
-                 v->decel_initial, v->decel_max);
+    const AbsSignalConfig sc = ABS_SIGNAL_CONFIG(v);
+    const AbsSpeedConfig pc = ABS_SPEED_CONFIG(v);
+    char msg[160];
+    if (abs_config_error(&sc, &pc, msg, sizeof msg)) {
+        glue_log(m, fmi2Error, LOG_STATUS_ERROR, "%s", msg);
         return fmi2Error;
     }
     if (v->pwm_period < v->sample_time * (1.0 - 1e-9)) {
@@ -48,9 +45,8 @@ fmi2Status model_initialize(ModelInstance *m) {
     const double ts = v->sample_time;
     int i;
     memset(e, 0, sizeof *e);
-    e->signal_config = (AbsSignalConfig){ ts, v->effective_radius, v->ws_voltage_full_scale, v->ws_frequency_full_scale,
-                                          v->exciter_teeth, v->filter_beta, v->accel_window };
-    e->speed_config = (AbsSpeedConfig){ ts, v->decel_initial, v->decel_max, v->peak_hysteresis };
+    e->signal_config = ABS_SIGNAL_CONFIG(v);
+    e->speed_config = ABS_SPEED_CONFIG(v);
     e->reg_config = (SlipRegConfig){ ts, v->v_min, v->p_min, glue_samples(v->release_time, ts),
                                      (int)glue_samples(v->pwm_period, ts), (int)glue_samples(v->min_pulse_time, ts),
                                      v->pressure_servo_time, v->build_rate_full, v->dump_rate_full, v->valve_voltage,
