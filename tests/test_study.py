@@ -156,6 +156,22 @@ def test_example_studies_are_valid(path):
     assert len(runs) >= 30 and len({r.hash for r in runs}) == len(runs)  # every run distinct
 
 
+def test_the_studies_the_tools_run_are_shipped(tmp_path, monkeypatch):
+    """abscosim ramp-calibration and compare-controllers find their study files by name from any
+    folder (the ramp study was once left out of the repository by an ignore rule, and
+    `make studies` failed on a fresh clone), each a valid study of the keys the tool tables."""
+    from master.paths import find_study
+    from master.study.runner import plan
+    from master.tools import controllers, rampcal
+    monkeypatch.chdir(tmp_path)
+    for name in (rampcal.STUDY, *controllers.STUDIES):
+        path = find_study(name)
+        assert path is not None and path.is_relative_to(ROOT / "scenarios" / "studies"), name
+        assert len(plan(read_study(path))) >= 30
+    varied = set(plan(read_study(find_study(rampcal.STUDY)))[0].values)
+    assert {*rampcal.SHAPE_KEYS, rampcal.DAMPING, rampcal.HITCH, rampcal.SPEED} <= varied
+
+
 def test_ramp_calibration_tables_the_larger_wheel_against_the_thesis(tmp_path):
     """abscosim ramp-calibration's table: one row per shape, damping and hitch, per speed; each
     column the larger of the two wheels; the thesis' statements in the first row."""
