@@ -56,6 +56,7 @@ CASES = {
     "connection a number": ("connections = [3]", "connections[2]", "source -> instance.input"),  # after the system's
     "unknown kernel": ('kernel = "fast"', "kernel", "unknown kernel"),
     "record pattern matches nothing": ('[record]\nvariables = ["nothing.*"]', "record.variables", "matches no"),
+    "record name matches nothing": ('[record]\nvariables = ["strut.nothing"]', "record.variables", "matches no"),
     "reference to an output": ('[parameters]\n"strut.spring_rate" = { from = "strut.force" }', '"strut.spring_rate"',
                                "is an output"),
     "include parameters a list": ("[[include]]\nfile = \"inc.toml\"", "parameters", "a table"),

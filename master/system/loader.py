@@ -842,15 +842,18 @@ def _recorded(raw: Raw, rec: dict, infos: dict, signals: dict, coupling: list[st
         pats = [pats]
     if not isinstance(pats, list) or not all(isinstance(p, str) and p for p in pats):
         raise raw.error(("record", "variables"), f"{pats!r}", "a list of patterns such as \"tyre_*.fz\"")
-    out: dict[str, list[str]] = {}
+    names = {f"{n}.{v}": (n, v) for n, vs in chosen.items() for v in vs}
+    out: dict[str, set[str]] = {}
     for p in pats:
-        hits = [(n, v) for n, vs in chosen.items() for v in vs if fnmatch.fnmatchcase(f"{n}.{v}", p)]
+        if any(c in p for c in "*?["):
+            hits = [nv for full, nv in names.items() if fnmatch.fnmatchcase(full, p)]
+        else:  # a plain name (a resolved scenario lists every recorded variable): no scan of all of them
+            hits = [names[p]] if p in names else []
         if not hits:
             raise raw.error(("record", "variables"), f"pattern {p!r} matches no recorded variable",
                             "INSTANCE.VARIABLE patterns (glob), e.g. \"tyre_*.fz\" or \"signals.*\"")
         for n, v in hits:
-            if v not in out.setdefault(n, []):
-                out[n].append(v)
+            out.setdefault(n, set()).add(v)
     return {n: [v for v in chosen[n] if v in out[n]] for n in chosen if n in out}
 
 
