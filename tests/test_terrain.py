@@ -8,7 +8,8 @@ import pytest
 from scipy.signal import welch
 
 from master.tools import road as terrain
-from master.system.terrain import belgian_paving, iso8608_profile, ramp_profile, read_profile, write_track
+from master.system.terrain import (belgian_paving, iso8608_profile, ramp_profile, read_profile, write_profile,
+                                   write_track)
 from master.tools.road import cli_main
 
 # ISO 8608 class geometric means of Gd(0.1 cycles/m), 1e-6 m^3, typed from models_src/SOURCES.md
@@ -141,3 +142,22 @@ def test_cli_writes_a_profile_and_reports_user_errors(tmp_path, capsys):
         assert err.count("\n") == 1 and "error" in err and "Traceback" not in err
     assert cli_main(["--help"]) == 0
     assert terrain.cli_main(["road", "flat", "--out", str(out)]) == 0
+
+
+@pytest.mark.parametrize("friction", [None, 0.8])
+def test_road_file_text_is_what_savetxt_writes(tmp_path, friction):
+    """write_profile formats its rows itself (faster): the text is np.savetxt's with the same formats,
+    an exact negative zero written as 0, the header first; and it reads back."""
+    x = np.array([0.0, 0.1234565, 1.0, 2.5e3])
+    z = np.array([-0.0, -1e-9, 0.01234565, -0.3])
+    p = write_profile(tmp_path / "r.csv", x, z, friction, header="test road")
+    cols = [x, z] + ([np.full(4, friction)] if friction is not None else [])
+    fmt = ["%.6f", "%.7f"] + (["%.4f"] if friction is not None else [])
+    ref = tmp_path / "ref.csv"
+    np.savetxt(ref, np.column_stack(cols) + 0.0, fmt=fmt, delimiter=",")
+    lines = p.read_text().splitlines()
+    assert lines[0] == "# test road" and lines[1].startswith("# columns: x [m], z [m]")
+    assert lines[2:] == ref.read_text().splitlines()
+    assert lines[2].startswith("0.000000,0.0000000")  # from -0.0
+    back = read_profile(p)
+    assert np.allclose(back[0], x) and np.allclose(back[1], z, atol=1e-7)
