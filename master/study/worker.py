@@ -7,6 +7,7 @@ the child, not the worker, and the row says so with the end of the child's stder
 """
 from __future__ import annotations
 
+import gc
 import os
 import pickle
 import shutil
@@ -80,7 +81,10 @@ def isolated(fn, arg):
     """fn(arg) in a forked child; a child that dies (signal, abort) gives ("crash", text)."""
     r, w = os.pipe()
     err = tempfile.TemporaryFile()
+    gc.freeze()  # the child's collections leave the worker's objects (and their pages) alone
     pid = os.fork()
+    if pid != 0:
+        gc.unfreeze()  # the worker's own garbage stays collectable
     if pid == 0:  # the child: never returns
         code = 0
         try:
@@ -114,9 +118,35 @@ def isolated(fn, arg):
     return ("crash", f"the run's process died ({how})" + (f": {tail}" if tail else ""))
 
 
+def _warm(resolved: str) -> None:
+    """Read the model descriptions of the run's FMUs (named on the search path) in the worker, once:
+    every run forked after it inherits them instead of reading them again (about 50 ms a run).  A
+    name or file that does not resolve is left to the run, which reports it."""
+    import tomllib
+
+    from .. import paths
+    from ..system.model import model_info
+    try:
+        names = {i.get("fmu") for i in tomllib.loads(resolved).get("instances", {}).values() if isinstance(i, dict)}
+    except (tomllib.TOMLDecodeError, AttributeError):
+        return
+    for name in names - _WARM:
+        _WARM.add(name)
+        path = paths.find_fmu(name) if isinstance(name, str) and not name.endswith(".fmu") else None
+        if path is not None:
+            try:
+                model_info(path)
+            except Exception:  # noqa: BLE001 - the run itself reports an unreadable FMU
+                pass
+
+
+_WARM: set = set()
+
+
 def run_task(task: dict) -> dict:
     """The Dask task: one run, isolated; the row always comes back."""
     t0 = _time.perf_counter()
+    _warm(task["resolved"])
     kind, out = isolated(simulate, task)
     if kind == "ok":
         row = out
