@@ -33,7 +33,15 @@ class Run:
         return all(n in self.df.columns for n in names)
 
     def col(self, name: str) -> np.ndarray:
-        return self.df[name].to_numpy()
+        # from a view without attrs: pandas deep-copies a frame's attrs (the units of every column)
+        # into each column it hands out, which was half the cost of a run's metrics
+        return self._plain[name].to_numpy()
+
+    @cached_property
+    def _plain(self) -> pd.DataFrame:
+        plain = self.df.copy(deep=False)
+        plain.attrs = {}
+        return plain
 
     def unit(self, name: str) -> str:
         return self.df.attrs.get("units", {}).get(name, "")
