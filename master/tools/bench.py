@@ -12,7 +12,7 @@ the other job.  Figures (each the best of ``--repeat`` runs, whole processes whe
 4. Master overhead per FMU call: the compiled loop over signal_source FMUs (no inputs, a trivial
    step), wall time per call, and the part inside the FMU calls.
 5. Memory: the peak resident memory of a 10 s and of a 600 s run (whole processes, with recording).
-6. Studies: a 16-run study on 1 and on 2 local workers; the study machinery's cost per run.
+6. Studies on 1 and on 2 local workers: what each further run adds (the throughput) and the fixed cost.
 7. Ctrl-C: the wall time from SIGINT to the process exit of a long run.
 """
 from __future__ import annotations
@@ -100,25 +100,31 @@ def peak_rss(stop: float) -> float:
         return int(out.strip().splitlines()[-1]) / 1024
 
 
-def study_speed(runs: int = 16) -> dict:
-    from ..study.runner import run_study
+def study_speed(small: int = 8, large: int = 40) -> dict:
+    """Studies of 1.5 s runs on a LocalCluster of 1 and of 2 workers, each with ``small`` and ``large``
+    runs: the difference gives the wall time each further run adds (its inverse the throughput), the
+    rest the fixed cost (the cluster's start and stop, the workers' first imports)."""
+    import pandas as pd
+    from ..study.runner import _client, run_study
     from ..study.spec import study_from_cli
-    res = {}
-    seq = 0.0
+    client, cluster = _client(1, None)  # a cluster started and stopped first: its first-time costs are not timed
+    client.close()
+    cluster.close()
+    wall, child = {}, {}
     for workers in (1, 2):
-        with tempfile.TemporaryDirectory() as d:
-            st = study_from_cli("abs_smooth_30kmh", [f"ecu.s_max=0.10..0.25:{runs}"], ["stop_time=1.5"],
-                                name=f"bench{workers}")
-            t0 = time.perf_counter()
-            s = run_study(st, Path(d) / "s", workers=workers, progress=False, say=lambda *a: None)
-            res[workers] = time.perf_counter() - t0
-            import pandas as pd
-            df = pd.read_parquet(Path(d) / "s" / "results.parquet")
-            if workers == 1:
-                seq = float(df["wall_time"].sum())
-            assert s["completed"] == runs
-    return {"1 worker": res[1], "2 workers": res[2], "speedup": res[1] / res[2],
-            "overhead_per_run": (res[1] - seq) / runs, "run_wall_sum": seq}
+        for runs in (small, large):
+            with tempfile.TemporaryDirectory() as d:
+                st = study_from_cli("abs_smooth_30kmh", [f"ecu.s_max=0.10..0.25:{runs}"], ["stop_time=1.5"],
+                                    name=f"bench{runs}_{workers}")
+                t0 = time.perf_counter()
+                s = run_study(st, Path(d) / "s", workers=workers, progress=False, say=lambda *a: None)
+                wall[runs, workers] = time.perf_counter() - t0
+                assert s["completed"] == runs
+                child[runs, workers] = float(pd.read_parquet(Path(d) / "s" / "results.parquet")["wall_time"].mean())
+    per_run = {w: (wall[large, w] - wall[small, w]) / (large - small) for w in (1, 2)}
+    return {"runs": large, "wall": {w: wall[large, w] for w in (1, 2)}, "per_run": per_run,
+            "throughput_speedup": per_run[1] / per_run[2], "run_process": child[large, 1],
+            "fixed": {w: wall[small, w] - small * per_run[w] for w in (1, 2)}}
 
 
 def ctrl_c_latency(repeat: int) -> float:
@@ -203,10 +209,13 @@ def main(argv=None) -> int:
     print("\n5. peak resident memory, whole process with recording")
     short, long_ = peak_rss(10.0), peak_rss(600.0)
     print(f"   10 s run {short:6.0f} MiB   600 s run {long_:6.0f} MiB")
-    print("\n6. a 16-run study (abs_smooth_30kmh, 1.5 s each), local cluster")
     s = study_speed()
-    print(f"   1 worker {s['1 worker']:6.1f} s   2 workers {s['2 workers']:6.1f} s   speed-up {s['speedup']:.2f}   "
-          f"machinery per run {s['overhead_per_run']:.2f} s (1 worker, beside {s['run_wall_sum'] / 16:.2f} s of run)")
+    print(f"\n6. studies of abs_smooth_30kmh (1.5 s runs) on a local cluster: {s['runs']} runs")
+    for w in (1, 2):
+        print(f"   {w} worker{'s' if w > 1 else ' '}  {s['wall'][w]:5.1f} s: each further run adds "
+              f"{s['per_run'][w]:.3f} s, fixed {s['fixed'][w]:.1f} s (cluster, first imports)")
+    print(f"   throughput 2 workers / 1 worker {s['throughput_speedup']:.2f}; a run's own process (configuration, "
+          f"FMUs, stepping, metrics) {s['run_process']:.2f} s")
     print("\n7. Ctrl-C: SIGINT to process exit of a long run (files closed, summary written)")
     print(f"   {ctrl_c_latency(a.repeat):.2f} s (median)")
     return 0
