@@ -218,3 +218,17 @@ def test_a_rebuilt_fmu_is_not_resumed_from_its_old_results(tmp_path, oscillator_
         z.writestr("documentation/rebuilt.txt", "a rebuilt FMU")
     rebuilt = [r.hash for r in plan(read_study(study))]
     assert len(set(rebuilt)) == 2 and not set(rebuilt) & set(first)
+
+
+def test_a_worker_reads_the_model_descriptions_once_for_its_forked_runs():
+    """run_task reads the run's FMUs' model descriptions in the worker (the forked runs inherit
+    them); a resolved text it cannot use is left to the run, which reports it."""
+    from master.study import worker
+    from master.system.model import _read
+    worker._WARM.clear()
+    _read.cache_clear()
+    for bad in ("not toml [[", 'instances = 3', '[instances.a]\nfmu = ["x"]', '[instances.a]\nfmu = "no_such_fmu"'):
+        worker._warm(bad)
+    assert _read.cache_info().currsize == 0
+    worker._warm('[instances.a]\nfmu = "suspension"\n[instances.b]\nfmu = "suspension"\n[instances.c]\nfmu = "tyre"')
+    assert _read.cache_info().currsize == 2 and worker._WARM >= {"suspension", "tyre"}

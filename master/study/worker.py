@@ -81,10 +81,13 @@ def isolated(fn, arg):
     """fn(arg) in a forked child; a child that dies (signal, abort) gives ("crash", text)."""
     r, w = os.pipe()
     err = tempfile.TemporaryFile()
+    parent = os.getpid()
     gc.freeze()  # the child's collections leave the worker's objects (and their pages) alone
-    pid = os.fork()
-    if pid != 0:
-        gc.unfreeze()  # the worker's own garbage stays collectable
+    try:
+        pid = os.fork()
+    finally:
+        if os.getpid() == parent:
+            gc.unfreeze()  # the worker's own garbage stays collectable
     if pid == 0:  # the child: never returns
         code = 0
         try:
@@ -118,29 +121,30 @@ def isolated(fn, arg):
     return ("crash", f"the run's process died ({how})" + (f": {tail}" if tail else ""))
 
 
+_WARM: set = set()  # the FMU names whose model descriptions this worker has read
+
+
 def _warm(resolved: str) -> None:
     """Read the model descriptions of the run's FMUs (named on the search path) in the worker, once:
-    every run forked after it inherits them instead of reading them again (about 50 ms a run).  A
+    every run forked after it inherits them instead of reading them again (about 35 ms a run).  A
     name or file that does not resolve is left to the run, which reports it."""
     import tomllib
 
     from .. import paths
     from ..system.model import model_info
     try:
-        names = {i.get("fmu") for i in tomllib.loads(resolved).get("instances", {}).values() if isinstance(i, dict)}
-    except (tomllib.TOMLDecodeError, AttributeError):
+        insts = tomllib.loads(resolved).get("instances", {})
+    except tomllib.TOMLDecodeError:
         return
-    for name in names - _WARM:
+    names = [i.get("fmu") for i in insts.values() if isinstance(i, dict)] if isinstance(insts, dict) else []
+    for name in {n for n in names if isinstance(n, str) and not n.endswith(".fmu")} - _WARM:
         _WARM.add(name)
-        path = paths.find_fmu(name) if isinstance(name, str) and not name.endswith(".fmu") else None
+        path = paths.find_fmu(name)
         if path is not None:
             try:
                 model_info(path)
             except Exception:  # noqa: BLE001 - the run itself reports an unreadable FMU
                 pass
-
-
-_WARM: set = set()
 
 
 def run_task(task: dict) -> dict:

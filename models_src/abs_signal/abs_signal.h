@@ -6,10 +6,10 @@
 #ifndef ABS_SIGNAL_H
 #define ABS_SIGNAL_H
 
-/* only the fmi2 functions leave the shared library, also in a foreign build (as in fmu_glue.h,
- * no pop: whatever includes this is internal too) */
 #include <stddef.h>
 
+/* only the fmi2 functions leave the shared library, also in a foreign build (as in fmu_glue.h,
+ * no pop: whatever includes this is internal too) */
 #pragma GCC visibility push(hidden)
 
 /* largest averaging-differentiator window N (the accel_window max of the variable tables) */
