@@ -227,8 +227,12 @@ def test_a_worker_reads_the_model_descriptions_once_for_its_forked_runs():
     from master.system.model import _read
     worker._WARM.clear()
     _read.cache_clear()
-    for bad in ("not toml [[", 'instances = 3', '[instances.a]\nfmu = ["x"]', '[instances.a]\nfmu = "no_such_fmu"'):
-        worker._warm(bad)
+    for bad in ("not toml [[", 'instances = 3', '[instances.a]\nfmu = ["x"]', '[instances.a]\nfmu = "no_such_fmu"',
+                '[instances.a]\nfmu = "missing.fmu"'):
+        worker._warm(bad, ROOT)
     assert _read.cache_info().currsize == 0
-    worker._warm('[instances.a]\nfmu = "suspension"\n[instances.b]\nfmu = "suspension"\n[instances.c]\nfmu = "tyre"')
+    worker._warm('[instances.a]\nfmu = "suspension"\n[instances.b]\nfmu = "suspension"\n[instances.c]\nfmu = "tyre"',
+                 ROOT)
     assert _read.cache_info().currsize == 2 and worker._WARM >= {"suspension", "tyre"}
+    worker._warm('[instances.a]\nfmu = "fmus/sensors.fmu"', ROOT)  # a path, from the scenario's folder
+    assert _read.cache_info().currsize == 3

@@ -124,33 +124,32 @@ def isolated(fn, arg):
 _WARM: set = set()  # the FMU names whose model descriptions this worker has read
 
 
-def _warm(resolved: str) -> None:
-    """Read the model descriptions of the run's FMUs (named on the search path) in the worker, once:
-    every run forked after it inherits them instead of reading them again (about 35 ms a run).  A
-    name or file that does not resolve is left to the run, which reports it."""
+def _warm(resolved: str, base_dir: Path) -> None:
+    """Read the model descriptions of the run's FMUs in the worker, once: every run forked after it
+    inherits them instead of reading them again (about 35 ms a run).  The FMUs are found as the
+    run's loader finds them (a name on the search path, or a path from the scenario's folder); a
+    text, name or file that does not resolve is left to the run, which reports it."""
     import tomllib
 
-    from .. import paths
+    from ..system.loader import find_fmu
     from ..system.model import model_info
     try:
         insts = tomllib.loads(resolved).get("instances", {})
     except tomllib.TOMLDecodeError:
         return
     names = [i.get("fmu") for i in insts.values() if isinstance(i, dict)] if isinstance(insts, dict) else []
-    for name in {n for n in names if isinstance(n, str) and not n.endswith(".fmu")} - _WARM:
+    for name in {n for n in names if isinstance(n, str)} - _WARM:
         _WARM.add(name)
-        path = paths.find_fmu(name)
-        if path is not None:
-            try:
-                model_info(path)
-            except Exception:  # noqa: BLE001 - the run itself reports an unreadable FMU
-                pass
+        try:
+            model_info(find_fmu("the run's scenario", "fmu", name, base_dir))
+        except Exception:  # noqa: BLE001 - the run itself reports an FMU it cannot find or read
+            pass
 
 
 def run_task(task: dict) -> dict:
     """The Dask task: one run, isolated; the row always comes back."""
     t0 = _time.perf_counter()
-    _warm(task["resolved"])
+    _warm(task["resolved"], Path(task["dir"]) if task.get("dir") else Path.cwd())
     kind, out = isolated(simulate, task)
     if kind == "ok":
         row = out
